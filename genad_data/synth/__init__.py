@@ -1,0 +1,1 @@
+"""Synthetic nuScenes-format worlds: a procedural town, traffic, an ego vehicle and its sensors."""

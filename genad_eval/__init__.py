@@ -1,0 +1,1 @@
+"""genad_eval: a standalone evaluator for end-to-end driving predictions (planning, motion, map, detection)."""

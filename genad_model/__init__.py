@@ -1,0 +1,1 @@
+"""genad_model: the GenAD network in plain PyTorch."""
