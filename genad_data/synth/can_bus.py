@@ -8,12 +8,11 @@ gravity on z, rad/s), ``steeranglefeedback.value`` the steering-wheel angle (rad
 """
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from genad_data.atomic_io import write_json
 from genad_data.frames import yaw_to_quaternion
 
 GRAVITY_MPS2 = 9.81
@@ -104,10 +103,5 @@ def can_messages(ego_track, scene_start_us: int, start_s: float, end_s: float, w
 
 def write_can_bus(can_dir: Path, scene_name: str, messages: dict[str, object]) -> None:
     """Write ``<can_dir>/<scene_name>_<message>.json`` for every message, each atomically."""
-    can_dir.mkdir(parents=True, exist_ok=True)
     for name, payload in messages.items():
-        path = can_dir / f"{scene_name}_{name}.json"
-        tmp = path.with_name(path.name + ".partial")
-        with open(tmp, "w") as fh:
-            json.dump(payload, fh, separators=(",", ":"))
-        os.replace(tmp, path)
+        write_json(can_dir / f"{scene_name}_{name}.json", payload)

@@ -26,22 +26,22 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import shapely
 
 from genad_data.classes import (ATTRIBUTES, CAMERA_CHANNELS, CATEGORIES, CATEGORY_DESCRIPTIONS, LIDAR_CHANNEL,
                                 LOCATIONS, RADAR_CHANNELS, VISIBILITY_LEVELS, visibility_token)
 from genad_data.frames import pose_matrix_2d, yaw_to_quaternion
 from genad_data.synth.can_bus import can_messages, write_can_bus
-from genad_data.synth.lidar import cast_lidar, write_bytes, write_pcd_bin
+from genad_data.atomic_io import write_bytes, write_json
+from genad_data.synth.lidar import cast_lidar, write_pcd_bin
 from genad_data.synth.map_expansion import (empty_map_expansion, town_to_map_expansion, write_map_expansion,
                                             write_semantic_prior_png)
 from genad_data.synth.render import GroundScene, encode_jpeg, render_camera, visible_fractions
 from genad_data.synth.rig import Rig, cam2ego, nuscenes_rig, sensor2ego
-from genad_data.synth.scenario import (EGO_WHEELBASE_M, KEYFRAME_DT_S, Scenario, ScenarioConfig,
+from genad_data.synth.scenario import (EGO_WHEELBASE_M, Scenario, ScenarioConfig,
                                        SceneRecording, ego_box_center)
 from genad_data.synth.solids import building_solid, solid_for
-from genad_data.synth.tables import TableSet, link_chain, make_token
-from genad_data.synth.town import Town, build_town
+from genad_data.synth.tables import TableSet, link_chain
+from genad_data.synth.town import Town, build_town, make_token
 
 VERSIONS = ("v1.0-mini", "v1.0-trainval", "v1.0-test")
 #: nuScenes scenes that have no CAN bus data (the devkit's blacklist); synthetic scenes of these names get none.
@@ -405,7 +405,7 @@ def synthesize(cfg: SynthConfig, progress: bool = True) -> SynthSummary:
     except BaseException:
         tables.abort()
         raise
-    write_bytes(out / "splits.json", (json.dumps(splits, indent=1) + "\n").encode())
+    write_json(out / "splits.json", splits, compact=False)
     return SynthSummary(str(out), cfg.version, counts, time.time() - t0)
 
 

@@ -6,10 +6,9 @@ nuScenes ``.pcd.bin`` rows [x, y, z, intensity, ring] (float32); ring = beam ind
 """
 from __future__ import annotations
 
-import os
-import tempfile
+from genad_data.atomic_io import write_bytes
+
 from functools import lru_cache
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -180,22 +179,6 @@ def points_in_box(points_xyz: np.ndarray, center, size_wlh, yaw_or_rotation, tol
     w, l, h = np.asarray(size_wlh, dtype=np.float64)
     half = np.array([l, w, h]) / 2.0 + tolerance_m
     return np.all(np.abs(local) <= half, axis=1)
-
-
-def write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: a temp file in the same folder, then ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_pcd_bin(path, points: np.ndarray) -> None:

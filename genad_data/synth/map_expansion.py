@@ -5,10 +5,10 @@ deterministic 32-hex strings derived from the town's location and seed.
 """
 from __future__ import annotations
 
+from genad_data.atomic_io import write_bytes
+
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -236,23 +236,9 @@ def _dividers(out: dict, geo: _Geometry, town: Town, seg_tokens: dict) -> None:
                                                                   for t in line["node_tokens"]]})
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_map_expansion(path, map_dict: dict) -> None:
     """Write the map JSON compactly and atomically (temp file in the same folder, then rename)."""
-    _atomic_write(Path(path), json.dumps(map_dict, separators=(",", ":")).encode())
+    write_bytes(Path(path), json.dumps(map_dict, separators=(",", ":")).encode())
 
 
 def write_semantic_prior_png(path, town: Town, px_per_m: float = 10.0) -> None:
@@ -273,4 +259,4 @@ def write_semantic_prior_png(path, town: Town, px_per_m: float = 10.0) -> None:
     ok, buf = cv2.imencode(".png", mask, [cv2.IMWRITE_PNG_BILEVEL, 1, cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise RuntimeError("PNG encoding failed")
-    _atomic_write(Path(path), buf.tobytes())
+    write_bytes(Path(path), buf.tobytes())

@@ -24,7 +24,6 @@ import shapely
 import shapely.ops
 
 from genad_data.boxes import box_corners_batch
-from genad_data.synth.lidar import write_bytes  # noqa: F401  (re-exported: atomic file write)
 from genad_data.synth.solids import Solid
 from genad_data.synth.town import Town
 
@@ -392,81 +391,83 @@ def _project(view: _View, pts_cam: np.ndarray) -> np.ndarray:
     return uvw[..., :2] / uvw[..., 2:3]
 
 
-def _screen_bbox(view: _View, corners_g: np.ndarray) -> np.ndarray | None:
-    """Pixel bbox (x0, y0, x1, y1) of a solid's corners (K, 3) global, or None if certainly not in view."""
-    cam = corners_g @ view.g2c[:3, :3].T + view.g2c[:3, 3]
-    front = cam[:, 2] >= NEAR_M
-    if not front.any():
-        return None
-    if front.all():
-        uv = _project(view, cam)
-        x0, y0 = uv.min(axis=0)
-        x1, y1 = uv.max(axis=0)
-        if x1 < -1 or y1 < -1 or x0 > view.width or y0 > view.height:
-            return None
-        return np.array([x0, y0, x1, y1])
-    return np.array([-np.inf, -np.inf, np.inf, np.inf])             # straddles the near plane: assume in view
-
-
 def _visible(view: _View, solids: Sequence[Solid]) -> tuple[list[int], np.ndarray, list[np.ndarray]]:
-    """Indices of solids possibly in view, their pixel bboxes and their part corners (P, 8, 3) global."""
+    """Indices of solids possibly in view, their pixel bboxes (x0, y0, x1, y1; infinite when a solid straddles
+    the near plane) and their part corners (P, 8, 3) global."""
     if not solids:
         return [], np.zeros((0, 4)), []
-    counts = [s.num_parts for s in solids]
+    counts = np.array([s.num_parts for s in solids])
     all_corners = box_corners_batch(np.concatenate([s.centers for s in solids]),
                                     np.concatenate([s.sizes_wlh for s in solids]),
                                     np.concatenate([s.yaws for s in solids]))
-    per_solid = np.split(all_corners, np.cumsum(counts)[:-1])
-    keep, boxes, corners = [], [], []
-    for k, cg in enumerate(per_solid):
-        bb = _screen_bbox(view, cg.reshape(-1, 3))
-        if bb is not None:
-            keep.append(k)
-            boxes.append(bb)
-            corners.append(cg)
-    return keep, (np.array(boxes) if boxes else np.zeros((0, 4))), corners
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    cam = all_corners @ view.g2c[:3, :3].T + view.g2c[:3, 3]                    # (P, 8, 3)
+    n_front = np.add.reduceat((cam[..., 2] >= NEAR_M).sum(axis=1), starts)
+    uv = _project(view, np.where(cam[..., 2:3] >= NEAR_M, cam, [0.0, 0.0, 1.0]))
+    lo = np.minimum.reduceat(uv.min(axis=1), starts)
+    hi = np.maximum.reduceat(uv.max(axis=1), starts)
+    straddle = (n_front > 0) & (n_front < counts * 8)
+    lo[straddle], hi[straddle] = -np.inf, np.inf
+    in_view = (n_front > 0) & (hi[:, 0] >= -1) & (hi[:, 1] >= -1) & (lo[:, 0] <= view.width) & (lo[:, 1] <= view.height)
+    keep = np.flatnonzero(in_view).tolist()
+    corners = [all_corners[starts[k]:starts[k] + counts[k]] for k in keep]
+    return keep, np.concatenate([lo, hi], axis=1)[keep], corners
 
 
-def _draw_solids(image: np.ndarray, view: _View, solids: Sequence[Solid], color_of) -> None:
-    """Draw the solids' front faces in painter's order; ``color_of(solid_index, part, normal_global)`` → colour."""
+def _draw_solids(image: np.ndarray, view: _View, solids: Sequence[Solid], shaded: bool) -> None:
+    """Draw the solids' front faces in painter's order: shaded RGB → BGR colours if ``shaded``, else the
+    solid's index + 1 as a scalar (ID buffer)."""
     keep, boxes, corners = _visible(view, solids)
     if not keep:
         return
     visible_solids = [solids[k] for k in keep]
+    ordered_corners, yaws, values = [], [], []
     for idx in _solid_order(visible_solids, view.cam_xyz, boxes):
-        solid, cg = visible_solids[idx], corners[idx]
+        solid = visible_solids[idx]
         for part in _part_order(solid, view.cam_xyz):
-            _draw_part(image, view, cg[part], solid.yaws[part], color_of(keep[idx], part))
+            ordered_corners.append(corners[idx][part])
+            yaws.append(solid.yaws[part])
+            values.append(solid.colors_rgb[part] if shaded else (keep[idx] + 1,) * 3)
+    _draw_parts(image, view, np.array(ordered_corners), np.array(yaws), np.array(values, np.float64), shaded)
 
 
-def _draw_part(image: np.ndarray, view: _View, corners_g: np.ndarray, yaw: float, color_fn) -> None:
-    """Draw the camera-facing faces of one box part (corners (8, 3) global)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    normals = _FACE_NORMALS_LOCAL @ rot.T                                        # (6, 3) global
-    face_centres = corners_g[_FACES].mean(axis=1)                                 # (6, 3)
-    facing = np.flatnonzero(np.einsum("fd,fd->f", normals, view.cam_xyz - face_centres) > 1e-9)
-    cam = corners_g @ view.g2c[:3, :3].T + view.g2c[:3, 3]
-    in_front = cam[:, 2] >= NEAR_M
-    if in_front.all():
-        uv_all = np.round(_project(view, cam) * _SCALE).astype(np.int64)
-        uv_all = np.clip(uv_all, -(1 << 28), 1 << 28).astype(np.int32)
-    for f in facing:
+def _draw_parts(image: np.ndarray, view: _View, corners_g: np.ndarray, yaws: np.ndarray, values: np.ndarray,
+                shaded: bool) -> None:
+    """Draw, in the given order, the camera-facing faces of box parts: corners (Q, 8, 3) global, yaws (Q,),
+    colours (Q, 3) RGB (``shaded``: Lambertian-shaded, drawn BGR) or scalar values (Q, 3) drawn as is."""
+    c, s = np.cos(yaws), np.sin(yaws)
+    zeros, ones = np.zeros_like(c), np.ones_like(c)
+    ax, ay, az = np.stack([c, s, zeros], -1), np.stack([-s, c, zeros], -1), np.stack([zeros, zeros, ones], -1)
+    normals = np.stack([ax, -ax, ay, -ay, az, -az], axis=1)                      # (Q, 6, 3) global
+    face_centres = corners_g[:, _FACES].mean(axis=2)                             # (Q, 6, 3)
+    facing = np.einsum("qfd,qfd->qf", normals, view.cam_xyz - face_centres) > 1e-9
+    cam = corners_g @ view.g2c[:3, :3].T + view.g2c[:3, 3]                        # (Q, 8, 3)
+    in_front = np.all(cam[..., 2] >= NEAR_M, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv_all = np.nan_to_num(np.round(_project(view, cam) * _SCALE))
+    uv_all = np.clip(uv_all, -(1 << 28), 1 << 28).astype(np.int32)
+    if shaded:
+        k = AMBIENT + DIFFUSE * np.maximum(0.0, normals @ SUN_DIR)               # (Q, 6)
+        colours = np.clip(np.round(values[:, None, ::-1] * k[..., None]), 0, 255).astype(int)
+    else:
+        colours = np.repeat(values[:, None, :], 6, axis=1).astype(int)
+    colours = colours.tolist()
+    for q, f in zip(*np.nonzero(facing)):
         face = _FACES[f]
-        if in_front.all():
-            uv = uv_all[face]
+        if in_front[q]:
+            uv = uv_all[q, face]
         else:
-            poly = _clip_near(cam[face])
+            poly = _clip_near(cam[q, face])
             if len(poly) < 3:
                 continue
             uv = np.clip(np.round(_project(view, poly) * _SCALE), -(1 << 28), 1 << 28).astype(np.int32)
-        cv2.fillConvexPoly(image, uv, color_fn(normals[f]), cv2.LINE_8, _SHIFT)
+        cv2.fillConvexPoly(image, uv, colours[q][f], cv2.LINE_8, _SHIFT)
 
 
 def _shaded_bgr(rgb, normal) -> tuple[int, int, int]:
     """Lambertian shade of an RGB colour for a face normal (global), as a BGR tuple."""
-    k = AMBIENT + DIFFUSE * max(0.0, float(normal[0] * SUN_DIR[0] + normal[1] * SUN_DIR[1] + normal[2] * SUN_DIR[2]))
-    r, g, b = (min(255, max(0, int(round(float(x) * k)))) for x in rgb)
+    k = AMBIENT + DIFFUSE * max(0.0, float(np.asarray(normal, np.float64) @ SUN_DIR))
+    r, g, b = np.clip(np.round(np.asarray(rgb, np.float64) * k), 0, 255).astype(int).tolist()
     return b, g, r
 
 
@@ -475,13 +476,7 @@ def render_camera(scene: GroundScene, solids: Sequence[Solid], cam2global: np.nd
     """Render one camera image (H, W, 3) uint8 BGR: ground texture, sky, and the solids (agents and buildings)."""
     image = _render_ground(scene, np.asarray(cam2global, np.float64), np.asarray(intrinsic, np.float64), width, height)
     image = np.ascontiguousarray(image)
-    view = _View.of(cam2global, intrinsic, width, height)
-
-    def color_of(k: int, part: int):
-        rgb = solids[k].colors_rgb[part]
-        return lambda normal: _shaded_bgr(rgb, normal)
-
-    _draw_solids(image, view, solids, color_of)
+    _draw_solids(image, _View.of(cam2global, intrinsic, width, height), solids, shaded=True)
     return image
 
 
@@ -507,15 +502,14 @@ def visible_fractions(solids: Sequence[Solid], cameras: Sequence[tuple], occlude
     for cam2global, intrinsic, width, height in cameras:
         view = _scaled_view(cam2global, intrinsic, width, height)
         ids = np.zeros((view.height, view.width), np.uint16)
-        _draw_solids(ids, view, everything, lambda k, part: (lambda normal, v=k + 1: v))
+        _draw_solids(ids, view, everything, shaded=False)
         counts = np.bincount(ids.ravel(), minlength=len(everything) + 1)
         visible += counts[1:n_agents + 1]
         scratch = np.zeros_like(ids, dtype=np.uint8)
         keep, _, corners = _visible(view, solids)
         for k, cg in zip(keep, corners):
             scratch[:] = 0
-            for part in range(solids[k].num_parts):
-                _draw_part(scratch, view, cg[part], solids[k].yaws[part], lambda normal: 1)
+            _draw_parts(scratch, view, cg, solids[k].yaws, np.ones((len(cg), 3)), shaded=False)
             silhouette[k] += int(np.count_nonzero(scratch))
     frac = np.where(silhouette > 0, visible / np.maximum(silhouette, 1), 0.0)
     return {int(s.instance_id): float(min(f, 1.0)) for s, f in zip(solids, frac)}

@@ -5,7 +5,6 @@ that memory stays bounded; each file is written under a temporary name and renam
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
@@ -15,11 +14,6 @@ TABLES: Final[tuple[str, ...]] = (
     "attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
     "sample_annotation", "sample_data", "scene", "sensor", "visibility",
 )
-
-
-def make_token(*key: object) -> str:
-    """A deterministic 32-hex token from a key."""
-    return hashlib.md5(":".join(str(k) for k in key).encode()).hexdigest()
 
 
 class JsonListWriter:

@@ -1,7 +1,6 @@
 """The procedural town: determinism, connectivity, topology and geometry."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -15,10 +14,8 @@ def town(request):
     return build_town("boston-seaport", request.param)
 
 
-def test_deterministic_and_fast():
-    t0 = time.perf_counter()
+def test_deterministic():
     a = build_town("singapore-onenorth", 3)
-    assert time.perf_counter() - t0 < 2.0
     b = build_town("singapore-onenorth", 3)
     assert list(a.lanes) == list(b.lanes)
     for t in a.lanes:

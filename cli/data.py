@@ -1,0 +1,80 @@
+"""``genad-data``: synthesise nuScenes-format worlds (and, later, convert and inspect shards)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from genad_data.classes import LOCATIONS
+
+
+def _image_size(value: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT such as 640x360, got {value!r}") from None
+    return w, h
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def main() -> None:
+    """genad-data: nuScenes-format data for end-to-end driving (synthetic worlds for now)."""
+
+
+@main.command()
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--scenes", "num_scenes", default=2, show_default=True, help="Number of scenes (20 s each by default).")
+@click.option("--seed", default=0, show_default=True, help="Random seed; the same arguments give byte-identical output.")
+@click.option("--keyframes-per-scene", default=40, show_default=True, help="Keyframes (2 Hz) per scene.")
+@click.option("--location", type=click.Choice(LOCATIONS), default="singapore-onenorth", show_default=True,
+              help="nuScenes location name the town is written under.")
+@click.option("--image-size", default="640x360", show_default=True, help="Camera image size WxH (1600x900 matches nuScenes).")
+@click.option("--no-images", is_flag=True, help="Do not render camera JPEGs (tables, LiDAR, maps and CAN are still written).")
+@click.option("--version", default="v1.0-mini", show_default=True,
+              type=click.Choice(["v1.0-mini", "v1.0-trainval", "v1.0-test"]), help="Dataset version folder; also picks the scene names.")
+@click.option("--workers", default=1, show_default=True, help="Processes simulating scenes in parallel.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def synth(out: Path, num_scenes: int, seed: int, keyframes_per_scene: int, location: str, image_size: str,
+          no_images: bool, version: str, workers: int, quiet: bool) -> None:
+    """Write a synthetic driving dataset to OUT, laid out exactly like nuScenes.
+
+    A procedural town (multi-lane roads, intersections, crosswalks, sidewalks) with traffic, pedestrians
+    and parked objects; an ego vehicle with nuScenes' 6 cameras and LIDAR_TOP; the 13 JSON tables, the map
+    expansion, CAN bus messages and splits.json. The nuScenes devkit loads the result.
+    """
+    from genad_data.synth.generate import SynthConfig, synthesize
+
+    width, height = _image_size(image_size)
+    try:
+        cfg = SynthConfig(out_dir=out, version=version, num_scenes=num_scenes, keyframes_per_scene=keyframes_per_scene,
+                          seed=seed, location=location, image_width=width, image_height=height,
+                          write_images=not no_images, workers=workers)
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
+    summary = synthesize(cfg, progress=not quiet)
+    counts = ", ".join(f"{v} {k}" for k, v in summary.counts.items() if k in ("scene", "sample", "sample_annotation", "instance", "sample_data"))
+    click.echo(f"wrote {out} ({version}): {counts} in {summary.seconds:.1f} s")
+
+
+@main.command()
+@click.argument("dataroot", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--version", default="v1.0-mini", show_default=True, help="Dataset version folder.")
+@click.option("--sample", "sample_token", default=None, help="Sample token (default: a keyframe in the middle).")
+@click.option("--out", "out_png", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG to write.")
+def preview(dataroot: Path, version: str, sample_token: str | None, out_png: Path) -> None:
+    """Draw one keyframe of a nuScenes-format dataset: 6 cameras with boxes, and a bird's-eye view."""
+    from genad_data.nuscenes.tables import DatasetError
+    from genad_data.synth.preview import keyframe_preview, write_preview
+
+    try:
+        image = keyframe_preview(dataroot, version, sample_token)
+    except DatasetError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    write_preview(out_png, image)
+    click.echo(f"wrote {out_png}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Reading nuScenes-format datasets (JSON tables, map expansion) without the devkit."""
