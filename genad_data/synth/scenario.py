@@ -34,7 +34,7 @@ class ScenarioConfig:
 
     num_keyframes: int = 40
     warmup_s: float = 8.0
-    vehicles_near_ego: int = 26
+    vehicles_near_ego: int = 18
     walkers_near_ego: int = 46
     vehicle_radius_m: float = 130.0
     walker_radius_m: float = 95.0
@@ -175,13 +175,16 @@ class Scenario:
                 best = route
             if route.length_m >= horizon_m:
                 break
-        s0 = float(self.rng.uniform(0.0, max(1.0, best.lanes[0].path.length_m - 15.0)))
+        first = best.lanes[0]
+        # Start within reach of the first intersection so that most scenes contain a manoeuvre.
+        lo = max(0.0, first.path.length_m - 100.0) if first.ends_at_intersection else 0.0
+        s0 = float(self.rng.uniform(lo, max(lo + 1.0, first.path.length_m - 25.0)))
         ego = Vehicle(id=0, category="vehicle.car", size_wlh_m=EGO_SIZE_WLH_M, route=best, s_m=s0, v_mps=0.0,
                       v_desired_mps=float(self.rng.uniform(8.0, 11.5)),
                       front_m=EGO_CENTER_AHEAD_OF_REAR_AXLE_M + EGO_SIZE_WLH_M[1] / 2,
                       rear_m=EGO_SIZE_WLH_M[1] / 2 - EGO_CENTER_AHEAD_OF_REAR_AXLE_M,
                       headway_s=float(self.rng.uniform(1.3, 1.8)), is_ego=True,
-                      stop_wait_s=float(self.rng.uniform(0.8, 2.5)))
+                      stop_wait_s=float(self.rng.uniform(0.5, 1.5)))
         self.traffic.vehicles.append(ego)
         return ego
 
@@ -229,7 +232,7 @@ class Scenario:
             lead = Vehicle(id=self._new_id(), category=category, size_wlh_m=size, route=route, s_m=s, v_mps=v0,
                            v_desired_mps=v_des, front_m=size[1] / 2, rear_m=size[1] / 2,
                            headway_s=float(self.rng.uniform(1.1, 1.9)), a_max_mps2=float(self.rng.uniform(1.0, 2.0)),
-                           stop_wait_s=float(self.rng.uniform(0.6, 2.0)))
+                           stop_wait_s=float(self.rng.uniform(0.3, 1.0)))
             self.traffic.vehicles.append(lead)
             prev = lead
             for cat, sz in extra:
@@ -274,7 +277,7 @@ class Scenario:
                 continue
             s = float(self.rng.uniform(TAPER_SAFE, geom.length_m - TAPER_SAFE))
             forward = bool(self.rng.integers(2))
-            offset = float(self.rng.uniform(0.35, 0.85))
+            offset = float(self.rng.uniform(0.42, 0.85))
             xy, _ = geom.at(s, forward, offset)
             if not r_min <= np.linalg.norm(xy - ego_xy) <= r_max:
                 continue

@@ -90,9 +90,10 @@ class Traffic:
         self.town = town
         self.vehicles: list[Vehicle] = []
         self._speed_cap = {t: lane_speed_cap(l) for t, l in town.lanes.items()}
-        self._conflicts = _connector_conflicts(town)
+        self._conflicts = _connector_conflicts(town)  # connector → conflicting connector → exit arc length
         self.occupants: dict[int, dict[int, str]] = {i: {} for i in range(len(town.intersections))}
-        self.crosswalk_busy: set[int] = set()   # crosswalk indices with a pedestrian on them
+        #: crosswalk index → positions of the walkers on it (set by the scene before every step)
+        self.crosswalk_busy: dict[int, list[tuple[float, float]]] = {}
 
     # ------------------------------------------------------------------ geometry helpers
     @staticmethod
@@ -100,8 +101,47 @@ class Traffic:
         """Lane coordinate (m) where a vehicle's front stops: the near edge of the stop line."""
         return lane.stop_s_m
 
+    def crossing_blocked(self, lane: Lane, cw: int, s0: float, s1: float) -> bool:
+        """Whether a walker on crosswalk ``cw`` is near where ``lane`` crosses it (within the lane ± 2 m)."""
+        walkers = self.crosswalk_busy.get(cw)
+        if not walkers:
+            return False
+        x, y, _ = lane.path.pose_at((s0 + s1) / 2.0)
+        reach = lane.width_m / 2.0 + 2.0
+        return any(math.hypot(wx - x, wy - y) < reach for wx, wy in walkers)
+
+    def exit_blocked(self, connector: Lane) -> bool:
+        """Whether a crosswalk between the stop line and the connector, or right after the connector, is
+        blocked by walkers (entering now would stall in front of them)."""
+        for token in connector.incoming:
+            lane = self.town.lanes[token]
+            for cw, s0, s1 in lane.crossings:
+                if s0 > lane.path.length_m - 10.0 and self.crossing_blocked(lane, cw, s0, s1):
+                    return True
+        for token in connector.outgoing:
+            lane = self.town.lanes[token]
+            for cw, s0, s1 in lane.crossings:
+                if s0 < 10.0 and self.crossing_blocked(lane, cw, s0, s1):
+                    return True
+        return False
+
     def conflicts(self, a: str, b: str) -> bool:
+        """Whether connectors a and b (of one intersection) have overlapping swept areas."""
         return b in self._conflicts.get(a, ())
+
+    def holds(self, occupant: Vehicle, its_connector: str, other_connector: str) -> bool:
+        """Whether a vehicle on ``its_connector`` still blocks entry to ``other_connector``: they conflict
+        and the rear of the vehicle (and of anything it tows) has not yet left the shared area."""
+        exit_s = self._conflicts.get(its_connector, {}).get(other_connector)
+        if exit_s is None:
+            return False
+        route = occupant.route
+        for i, lane in enumerate(route.lanes):
+            if lane.token == its_connector:
+                rear = min([occupant.s_m - occupant.rear_m] +
+                           [v.s_m - v.rear_m for v in self.vehicles if v.hitched_to is not None and _root(v) is occupant])
+                return rear - route.offsets_m[i] < exit_s + 0.5
+        return False
 
     # ------------------------------------------------------------------ one step
     def step(self, t_s: float, dt_s: float) -> None:
@@ -189,8 +229,8 @@ class Traffic:
             off = route.offsets_m[i]
             if off - front > LOOKAHEAD_M:
                 break
-            for cw, s0, _ in lane.crossings:
-                if cw in self.crosswalk_busy and off + s0 - front > -0.2:
+            for cw, s0, s1 in lane.crossings:
+                if off + s0 - front > -0.2 and self.crossing_blocked(lane, cw, s0, s1):
                     stops.append(off + s0 - 1.0)
             if lane.ends_at_intersection and i + 1 < len(route.lanes):
                 nxt = route.lanes[i + 1]
@@ -246,13 +286,16 @@ class Traffic:
                 veh.waiting_for, veh.ready_since_s = conn.token, t_s
             if t_s - veh.ready_since_s >= veh.stop_wait_s:
                 waiting.append((veh.ready_since_s, veh, conn.token, conn.intersection))
+        # First come, first served among conflicting movements; a vehicle whose exit is blocked by walkers
+        # neither goes nor holds up the others.
+        waiting = [w for w in waiting if not self.exit_blocked(self.town.lanes[w[2]])]
         waiting.sort(key=lambda w: (w[0], w[1].id))
         granted: list[tuple[str, int]] = []
         for ready, veh, token, inter in waiting:
             occ = self.occupants[inter]
-            blocked = any(self.conflicts(token, other) for other in occ.values())
+            blocked = any(self.holds(self._by_id(vid), other, token) for vid, other in occ.items())
             blocked = blocked or any(g_inter == inter and self.conflicts(token, g) for g, g_inter in granted)
-            earlier = [w for w in waiting if w[0] < ready and w[3] == inter and self.conflicts(token, w[2])]
+            earlier = any(w[0] < ready and w[3] == inter and self.conflicts(token, w[2]) for w in waiting)
             if blocked or earlier:
                 continue
             veh.cleared.add(token)
@@ -293,21 +336,31 @@ class Traffic:
             occ.pop(veh.id, None)
 
 
-def _connector_conflicts(town: Town, half_width_m: float = 1.6) -> dict[str, set[str]]:
-    """Connector token → tokens of the connectors of the same intersection whose swept areas overlap."""
-    out: dict[str, set[str]] = {}
+def _connector_conflicts(town: Town, half_width_m: float = 1.6) -> dict[str, dict[str, float]]:
+    """For connectors a, b of one intersection whose swept areas overlap: ``out[a][b]`` is the arc length on
+    a (m) past which a vehicle on a no longer overlaps b's swept area (so a's rear beyond it frees b)."""
+    out: dict[str, dict[str, float]] = {}
     for inter in town.intersections:
-        shapes = {}
-        for tok in inter.connectors:
-            pts = town.lanes[tok].path.polyline(0.5)[:, :2]
-            shapes[tok] = shapely.LineString(pts).buffer(half_width_m, cap_style="flat")
-        toks = list(shapes)
+        samples = {tok: town.lanes[tok].path.polyline(0.25) for tok in inter.connectors}
+        arclen = {tok: np.linspace(0.0, town.lanes[tok].path.length_m, len(p)) for tok, p in samples.items()}
+        toks = list(samples)
         for a in toks:
-            out.setdefault(a, set())
+            out.setdefault(a, {})
         for i, a in enumerate(toks):
             for b in toks[i + 1:]:
-                la, lb = town.lanes[a], town.lanes[b]
-                if shapes[a].intersects(shapes[b]) or set(la.outgoing) & set(lb.outgoing):
-                    out[a].add(b)
-                    out[b].add(a)
+                pa, pb = samples[a][:, :2], samples[b][:, :2]
+                close = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2) < 2.0 * half_width_m
+                shared_exit = bool(set(town.lanes[a].outgoing) & set(town.lanes[b].outgoing))
+                if not close.any() and not shared_exit:
+                    continue
+                la, lb = town.lanes[a].path.length_m, town.lanes[b].path.length_m
+                out[a][b] = la if shared_exit else float(arclen[a][np.flatnonzero(close.any(axis=1)).max()])
+                out[b][a] = lb if shared_exit else float(arclen[b][np.flatnonzero(close.any(axis=0)).max()])
     return out
+
+
+def _root(veh: Vehicle) -> Vehicle:
+    """The vehicle that tows ``veh`` (itself if it is not towed)."""
+    while veh.hitched_to is not None:
+        veh = veh.hitched_to
+    return veh
