@@ -14,15 +14,30 @@ import click
 def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> None:
     """Write a small synthetic nuScenes-format dataset and a PNG of one keyframe."""
     from genad_data.synth.generate import SynthConfig, synthesize
+    from genad_data.nuscenes.tables import NuScenesTables
     from genad_data.synth.preview import keyframe_preview, write_preview
 
     data = out_dir / "nuscenes"
     summary = synthesize(SynthConfig(out_dir=data, num_scenes=scenes, keyframes_per_scene=keyframes_per_scene, seed=seed))
     png = out_dir / "keyframe.png"
-    write_preview(png, keyframe_preview(data, summary.version))
+    tables = NuScenesTables.load(data, summary.version)
+    write_preview(png, keyframe_preview(data, summary.version, _busiest_keyframe(tables), tables=tables))
     click.echo(f"dataset:  {data}  ({summary.counts['sample']} keyframes, {summary.counts['sample_annotation']} boxes,"
                f" {summary.seconds:.0f} s)")
     click.echo(f"picture:  {png}")
+
+
+def _busiest_keyframe(tables) -> str:
+    """The keyframe with the most boxes among those with a full 3 s future in their scene."""
+    best, best_count = None, -1
+    for sample in tables.records["sample"]:
+        future, token = 0, sample["next"]
+        while token and future < 6:
+            future, token = future + 1, tables.get("sample", token)["next"]
+        count = len(tables.annotations_of.get(sample["token"], []))
+        if future == 6 and count > best_count:
+            best, best_count = sample["token"], count
+    return best or tables.records["sample"][0]["token"]
 
 
 if __name__ == "__main__":

@@ -47,7 +47,8 @@ VERSIONS = ("v1.0-mini", "v1.0-trainval", "v1.0-test")
 #: nuScenes scenes that have no CAN bus data (the devkit's blacklist); synthetic scenes of these names get none.
 CAN_BLACKLIST = frozenset((161, 162, 163, 164, 165, 166, 167, 168, 170, 171, 172, 173, 174, 175, 176,
                            309, 310, 311, 312, 313, 314))
-ANNOTATION_RADIUS_M = 50.0
+ANNOTATION_RADIUS_M = 50.0   # agents farther from the ego's box centre are not annotated
+SENSOR_RANGE_M = 72.0        # agents drawn in the images and hit by the lidar (its range is 70 m)
 BASE_TIME_US = 1531281439_000000  # 2018-07-11, when nuScenes logs were being recorded
 SCENE_SPACING_S = 120.0
 BUILDING_RADIUS_M = 100.0
@@ -224,11 +225,10 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
                            "rotation": [float(v) for v in calib.rotation_wxyz],
                            "camera_intrinsic": (np.asarray(calib.intrinsic).tolist() if hasattr(calib, "intrinsic") else [])})
 
-    samples, ego_poses, annotations = [], [], []
+    samples, ego_poses = [], []
+    candidates: dict[tuple[int, int], tuple] = {}
     sample_data: dict[str, list[dict]] = {ch: [] for ch in (LIDAR_CHANNEL, *CAMERA_CHANNELS)}
     cam_offsets = {c.channel: _camera_offset_us(c) for c in rig.cameras}
-    ann_by_agent: dict[int, list[dict]] = {}
-    agent_category: dict[int, str] = {}
     for k, t_rel in enumerate(recording.keyframe_times_s):
         ts = start_us + int(round(t_rel * 1e6))
         sample_token = make_token(seed, "sample", scene_name, k)
@@ -241,10 +241,15 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
                               "translation": [float(x), float(y), 0.0]})
             return sd_token, pose_matrix_2d(x, y, yaw)
 
-        agents = recording.agents[k]
+        ego_xy = recording.ego.pose_at(t_rel)[0, :2]
+        # Agents within sensor range; only those near enough to be annotated need a visibility (farther ones
+        # cannot hide nearer ones from a camera).
+        agents = [a for a in recording.agents[k]
+                  if math.hypot(a.center_m[0] - ego_xy[0], a.center_m[1] - ego_xy[1]) < SENSOR_RANGE_M]
         solids = [solid_for(a.category, a.center_m, a.size_wlh_m, a.yaw_rad, color_seed=seed * 100003 + a.agent_id,
                             instance_id=a.agent_id, with_rider=a.with_rider) for a in agents]
-        ego_xy = recording.ego.pose_at(t_rel)[0, :2]
+        near = [s for s, a in zip(solids, agents)
+                if math.hypot(a.center_m[0] - ego_xy[0], a.center_m[1] - ego_xy[1]) < ANNOTATION_RADIUS_M + 4.0]
         buildings = world.buildings_near(ego_xy, BUILDING_RADIUS_M)
 
         # LIDAR_TOP keyframe
@@ -272,43 +277,24 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
                 write_bytes(cfg.out_dir / fname, encode_jpeg(image, cfg.jpeg_quality))
             sample_data[calib.channel].append(_sd_record(sd_token, sample_token, calib_tokens[calib.channel], fname,
                                                          "jpg", t_cam, calib.width, calib.height))
-        visible = visible_fractions(solids, cams_ref, buildings)
+        visible = visible_fractions(near, cams_ref, buildings)
 
-        # annotations
+        # annotation candidates: every agent within range; kept below if the track is seen around them
         ego_center = ego_box_center(recording.ego.pose_at(t_rel)[0])
         for a in agents:
-            n_lidar = int(lidar_counts.get(a.agent_id, 0))
-            vis = visible.get(a.agent_id, 0.0)
             if math.hypot(a.center_m[0] - ego_center[0], a.center_m[1] - ego_center[1]) > ANNOTATION_RADIUS_M:
                 continue
-            if n_lidar == 0 and vis <= 0.0:
-                continue
-            rec = {"token": make_token(seed, "sample_annotation", scene_name, a.agent_id, k),
-                   "sample_token": sample_token,
-                   "instance_token": make_token(seed, "instance", scene_name, a.agent_id),
-                   "visibility_token": visibility_token(vis),
-                   "attribute_tokens": [tok["attribute"][a.attribute]] if a.attribute else [],
-                   "translation": [float(v) for v in a.center_m],
-                   "size": [float(v) for v in a.size_wlh_m],
-                   "rotation": [float(v) for v in yaw_to_quaternion(a.yaw_rad)],
-                   "num_lidar_pts": n_lidar, "num_radar_pts": 0}
-            ann_by_agent.setdefault(a.agent_id, []).append(rec)
-            agent_category[a.agent_id] = a.category
-            annotations.append(rec)
+            n_lidar = int(lidar_counts.get(a.agent_id, 0))
+            vis = visible.get(a.agent_id, 0.0)
+            candidates[(a.agent_id, k)] = (a, sample_token, n_lidar, vis, n_lidar > 0 or vis > 0.0)
 
+    annotations, instances, categories = _annotate(candidates, seed, scene_name, tok)
     link_chain(samples)
     for records in sample_data.values():
         link_chain(records)
-    instances = []
-    for agent_id in sorted(ann_by_agent):
-        chain = ann_by_agent[agent_id]
-        link_chain(chain)
-        instances.append({"token": chain[0]["instance_token"], "category_token": tok["category"][agent_category[agent_id]],
-                          "nbr_annotations": len(chain), "first_annotation_token": chain[0]["token"],
-                          "last_annotation_token": chain[-1]["token"]})
     scene = {"token": scene_token, "log_token": log_token, "nbr_samples": len(samples),
              "first_sample_token": samples[0]["token"], "last_sample_token": samples[-1]["token"],
-             "name": scene_name, "description": _describe(recording, annotations, agent_category, ann_by_agent)}
+             "name": scene_name, "description": _describe(recording, annotations, categories, tok)}
 
     if int(scene_name[-4:]) not in CAN_BLACKLIST:
         t_last = float(recording.keyframe_times_s[-1])
@@ -321,6 +307,58 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
     ordered_sd = [r for k in range(len(samples)) for ch in (LIDAR_CHANNEL, *CAMERA_CHANNELS) for r in (sample_data[ch][k],)]
     return {"scene": [scene], "sample": samples, "sample_data": ordered_sd, "ego_pose": ego_poses,
             "sample_annotation": annotations, "instance": instances, "calibrated_sensor": calibrated}
+
+
+def _annotate(candidates: dict, seed: int, scene_name: str, tok: dict) -> tuple[list[dict], list[dict], list[str]]:
+    """Annotation and instance records from the per-keyframe candidates ``(agent_id, k) → (state, sample token,
+    lidar points, visible fraction, seen)``; also returns the category of every instance.
+
+    A track is annotated at every keyframe from the first to the last one where it is seen (hit by the lidar
+    or visible in a camera), including the keyframes in between where it is hidden, as nuScenes annotates
+    through occlusions; an agent that leaves the annotation range and comes back starts a new instance, so
+    that every ``prev``/``next`` link spans exactly one keyframe.
+    """
+    by_agent: dict[int, list[int]] = {}
+    for agent_id, k in candidates:
+        by_agent.setdefault(agent_id, []).append(k)
+    chains: list[list[dict]] = []
+    for agent_id in sorted(by_agent):
+        ks = sorted(by_agent[agent_id])
+        runs, run = [], [ks[0]]
+        for k in ks[1:]:
+            if k == run[-1] + 1:
+                run.append(k)
+            else:
+                runs.append(run)
+                run = [k]
+        runs.append(run)
+        for r, run in enumerate(runs):
+            seen = [k for k in run if candidates[(agent_id, k)][4]]
+            if not seen:
+                continue
+            instance_token = make_token(seed, "instance", scene_name, agent_id, r)
+            chain = []
+            for k in range(seen[0], seen[-1] + 1):
+                a, sample_token, n_lidar, vis, _ = candidates[(agent_id, k)]
+                chain.append({"token": make_token(seed, "sample_annotation", scene_name, agent_id, k),
+                              "sample_token": sample_token, "instance_token": instance_token,
+                              "visibility_token": visibility_token(vis),
+                              "attribute_tokens": [tok["attribute"][a.attribute]] if a.attribute else [],
+                              "translation": [float(v) for v in a.center_m],
+                              "size": [float(v) for v in a.size_wlh_m],
+                              "rotation": [float(v) for v in yaw_to_quaternion(a.yaw_rad)],
+                              "num_lidar_pts": n_lidar, "num_radar_pts": 0,
+                              "_k": k, "_category": a.category})
+            link_chain(chain)
+            chains.append(chain)
+    instances = [{"token": c[0]["instance_token"], "category_token": tok["category"][c[0]["_category"]],
+                  "nbr_annotations": len(c), "first_annotation_token": c[0]["token"],
+                  "last_annotation_token": c[-1]["token"]} for c in chains]
+    annotations = sorted((rec for c in chains for rec in c), key=lambda r: (r["_k"], r["token"]))
+    categories = [c[0]["_category"] for c in chains]
+    for rec in annotations:
+        del rec["_k"], rec["_category"]
+    return annotations, instances, categories
 
 
 def _sd_record(token, sample_token, calib_token, filename, fmt, ts, width, height) -> dict:
@@ -343,28 +381,28 @@ def _turn_signal(recording: SceneRecording, t_s: float) -> tuple[bool, bool]:
     return left, right
 
 
-def _describe(recording: SceneRecording, annotations, agent_category, ann_by_agent) -> str:
+def _describe(recording: SceneRecording, annotations: list[dict], categories: list[str], tok: dict) -> str:
     """A nuScenes-style scene description from what happened: manoeuvres, waits, who was around."""
     route, times = recording.ego.route, recording.keyframe_times_s
     s, v, _ = recording.ego.state_at(times)
-    turns = []
+    parts = []
     for i, lane in enumerate(route.lanes):
         mid = route.offsets_m[i] + lane.path.length_m / 2
         if lane.is_connector and s[0] <= mid <= s[-1]:
-            turns.append({"left": "turn left", "right": "turn right", "straight": "straight through intersection"}[lane.turn])
-    parts = turns or ["drive straight"]
-    if (v < 0.3).sum() >= 4:
-        parts.append("wait at intersection" if any(route.lanes[route.index_at(float(x))].ends_at_intersection for x in s[v < 0.3])
-                     else "stop")
-    categories = [agent_category[a] for a in ann_by_agent]
-    peds = sum(c.startswith("human.pedestrian") for c in categories)
-    if peds >= 10:
+            parts.append({"left": "turn left", "right": "turn right", "straight": "straight through intersection"}[lane.turn])
+    parts = parts or ["drive straight"]
+    stopped = v < 0.3
+    if stopped.sum() >= 4:
+        at_line = any(route.lanes[route.index_at(float(x))].ends_at_intersection for x in s[stopped])
+        parts.append("wait at intersection" if at_line else "stop")
+    if sum(c.startswith("human.pedestrian") for c in categories) >= 10:
         parts.append("many peds")
-    if any(c == "vehicle.bus.rigid" or c == "vehicle.bus.bendy" for c in categories):
+    if any(c.startswith("vehicle.bus") for c in categories):
         parts.append("bus")
-    if any(c == "vehicle.construction" for c in categories):
+    if "vehicle.construction" in categories:
         parts.append("construction site")
-    if any(a.attribute == "vehicle.parked" for kf in recording.agents for a in kf[:50]):
+    parked = tok["attribute"]["vehicle.parked"]
+    if any(parked in a["attribute_tokens"] for a in annotations):
         parts.append("parked cars")
     return ", ".join(dict.fromkeys(parts)).capitalize()
 

@@ -19,6 +19,7 @@ from genad_data.synth.solids import Solid
 #: HDL-32E-like beam elevations (degrees), lowest first.
 HDL32_ELEVATIONS_DEG = np.linspace(-30.67, 10.67, 32)
 GROUND_INTENSITY = 12.0
+_FACE_INSET_M = 1e-3
 RANGE_NOISE_M = 0.01
 INTENSITY_NOISE = 3.0
 _MIN_RANGE_M = 0.5
@@ -160,7 +161,11 @@ def cast_lidar(lidar2global: np.ndarray, solids: Sequence[Solid], rng: np.random
     t = best_t[valid]
     noisy = np.clip(t + rng.normal(0.0, RANGE_NOISE_M, len(t)), max(_MIN_RANGE_M, 0.0), None)
     is_solid = np.isfinite(best_far[valid])
-    t = np.where(is_solid, np.clip(noisy, t, best_far[valid]), noisy)
+    # Keep a solid's points strictly inside the part they hit (1 mm from its faces, also after float32
+    # rounding), so that they count as inside the annotation box for any points-in-box test.
+    far = best_far[valid]
+    inset = np.minimum(_FACE_INSET_M, (far - t) / 2.0)
+    t = np.where(is_solid, np.clip(noisy, t + inset, np.where(is_solid, far - inset, np.inf)), noisy)
     xyz = dirs[valid] * t[:, None]
     inten = np.clip(np.round(best_int[valid] + rng.normal(0.0, INTENSITY_NOISE, len(t))), 0, 255)
     ring = valid // azimuth_steps

@@ -9,6 +9,7 @@ intensities (0–255) per part.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import shapely
@@ -61,6 +62,12 @@ _BASE_COLORS: dict[str, tuple[int, int, int]] = {
 
 def _jitter(rng: np.random.Generator, rgb, amount: float = 12.0) -> np.ndarray:
     return np.clip(np.asarray(rgb, dtype=np.float64) + rng.uniform(-amount, amount, 3), 0, 255)
+
+
+@lru_cache(maxsize=4096)
+def _palette_of(category: str, color_seed: int) -> dict[str, np.ndarray]:
+    """The palette of an instance (cached: an agent keeps its colours from keyframe to keyframe; read-only)."""
+    return _palette(category, np.random.default_rng(color_seed))
 
 
 def _palette(category: str, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -186,7 +193,7 @@ def solid_for(category: str, center_m, size_wlh_m, yaw_rad: float, color_seed: i
     """
     center = np.asarray(center_m, dtype=np.float64)
     w, l, h = (float(v) for v in size_wlh_m)
-    pal = _palette(category, np.random.default_rng(color_seed))
+    pal = _palette_of(category, int(color_seed))
     specs = part_specs(category, (w, l, h), with_rider)
     bounds = np.array([s[0] for s in specs])                       # (P, 6)
     local_center = np.stack([(bounds[:, 0] + bounds[:, 1]) / 2 * l, (bounds[:, 2] + bounds[:, 3]) / 2 * w,

@@ -25,7 +25,7 @@ VERSION = "v1.0-mini"
 LOCATION = "singapore-onenorth"
 NUM_SCENES, KEYFRAMES = 2, 6
 WIDTH, HEIGHT = 320, 180
-SEED = 1  # both scenes of seed 1 drive 14-18 m in their 2.5 s, so CAN velocities are not all zero
+SEED = 1  # both egos of seed 1 drive at 4-8 m/s during their 2.5 s (seed 0 has one nearly standing still)
 TABLES = ("attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
           "sample_annotation", "sample_data", "scene", "sensor", "visibility")
 HEX32 = re.compile(r"[0-9a-f]{32}")
@@ -113,7 +113,7 @@ def _walk(records: dict[str, dict], first: str) -> list[dict]:
 
 @pytest.mark.devkit
 def test_devkit_loads_tables_links_and_tokens(dataset, devkit):
-    root, cfg, summary = dataset
+    root, _, summary = dataset
     res = devkit(_LOAD_TABLES, root=str(root), version=VERSION, tables=list(TABLES), fks=_FOREIGN_KEYS)
     tabs = res["tables"]
     assert res["missing"] == []
@@ -222,11 +222,6 @@ def test_devkit_loads_tables_links_and_tokens(dataset, devkit):
         assert a["num_lidar_pts"] >= 0 and a["num_radar_pts"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "generator bug (genad_data/synth/generate.py, _synthesize_scene): an agent is skipped at a keyframe where it "
-    "has no lidar point and zero visible fraction (`if n_lidar == 0 and vis <= 0.0: continue`) although it is "
-    "annotated at the keyframes before and after, and link_chain then links annotations two samples (1 s) apart; "
-    "nuScenes tracks step one sample at a time, and VAD's agent futures (follow `next`, 0.5 s per step) assume it"))
 def test_annotation_chains_step_one_sample_at_a_time(dataset):
     root, _, _ = dataset
     tabs = _json_tables(root)
@@ -483,7 +478,7 @@ def test_boxes_project_where_the_renderer_drew_them(dataset, camera_boxes):
     tabs = _json_tables(root)
     sds = {s["token"]: s for s in tabs["sample_data"]}
     empty = _EmptyWorld(cfg, tabs)
-    good = lambda b: b["vis"] == "4" and b["n_lidar"] > 20  # noqa: E731
+    good = lambda b: b["vis"] == "4" and b["n_lidar"] > 20
     seen_in = {}                                   # good annotation -> cameras whose image holds it (devkit)
     centre_diffs, hull_fracs, background = [], [], []
     for cam in camera_boxes:
@@ -513,7 +508,7 @@ def test_boxes_project_where_the_renderer_drew_them(dataset, camera_boxes):
                     hull_fracs.append(float((diff[hull_mask > 0] > 15).mean()))
             u, v = b["center_uv"]
             if b["depth"] > 1.0 and 2 <= u < WIDTH - 3 and 2 <= v < HEIGHT - 3:
-                iu, iv = int(round(u)), int(round(v))
+                iu, iv = round(u), round(v)
                 centre_diffs.append(float(diff[iv - 1:iv + 2, iu - 1:iu + 2].mean()))
             elif b["all"]:
                 raise AssertionError(f"box_in_image(ALL) but centre {u, v} outside the image")
@@ -612,11 +607,6 @@ def test_lidar_points_in_boxes_match_num_lidar_pts(lidar_boxes):
 
 
 @pytest.mark.devkit
-@pytest.mark.xfail(strict=True, reason=(
-    "generator bug (genad_data/synth/lidar.py, cast_lidar): range noise is clipped to [t_near, t_far] of the part "
-    "hit, so about half of the agent points lie exactly on the part's entry face, which is mostly a face of the "
-    "annotation box; after float32 storage about half of those fall just outside (~1e-7 m), and the devkit's "
-    "exact points_in_box finds up to a third fewer points than num_lidar_pts (0 for some 1-point boxes)"))
 def test_lidar_exact_points_in_box_not_below_num_lidar_pts(lidar_boxes):
     rows = lidar_boxes["rows"]
     short = [r for r in rows if r["exact"] < 0.95 * r["stored"] - 1]
