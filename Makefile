@@ -8,7 +8,6 @@ DEMO_OUT ?= demo_out
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
 	# torch first, pinned: this exact version installs from a local file (an open range downloads GB of CUDA)
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[test]'
