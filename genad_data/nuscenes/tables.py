@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from genad_data.synth.tables import TABLES
+from genad_data.nuscenes.schema import TABLES
 
 
 class DatasetError(ValueError):

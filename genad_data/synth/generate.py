@@ -84,6 +84,7 @@ class SynthConfig:
             raise ValueError("--keyframes-per-scene must be at least 2")
         if self.image_width < 16 or self.image_height < 16:
             raise ValueError("--image-size must be at least 16x16")
+        scene_names(self.version, self.num_scenes)  # raises if the version has too few scene names
 
 
 @dataclass

@@ -8,12 +8,8 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Final
 
-TABLES: Final[tuple[str, ...]] = (
-    "attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
-    "sample_annotation", "sample_data", "scene", "sensor", "visibility",
-)
+from genad_data.nuscenes.schema import TABLES
 
 
 class JsonListWriter:

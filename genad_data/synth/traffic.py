@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-import shapely
 
 from genad_data.synth.catalog import COMFORT_DECEL_MPS2, LATERAL_ACCEL_MPS2, MAX_DECEL_MPS2
 from genad_data.synth.routes import Route
