@@ -1,6 +1,7 @@
 """``genad-data``: synthesise nuScenes-format worlds (and, later, convert and inspect shards)."""
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -19,7 +20,7 @@ def _image_size(value: str) -> tuple[int, int]:
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 def main() -> None:
-    """genad-data: nuScenes-format data for end-to-end driving (synthetic worlds for now)."""
+    """genad-data: nuScenes-format data for end-to-end driving: synthesise, convert to shards, inspect, show."""
 
 
 @main.command()
@@ -73,6 +74,75 @@ def preview(dataroot: Path, version: str, sample_token: str | None, out_png: Pat
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
     write_preview(out_png, image)
+    click.echo(f"wrote {out_png}")
+
+
+@main.command()
+@click.argument("dataroot", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--version", default="v1.0-trainval", show_default=True, help="Table folder under DATAROOT (v1.0-trainval, v1.0-mini, ...).")
+@click.option("--split", type=click.Choice(["train", "val", "test", "all"]), default="all", show_default=True,
+              help="Scenes to convert: nuScenes' official split (splits.json for synthetic sets).")
+@click.option("--workers", default=1, show_default=True, help="Processes converting shards in parallel.")
+@click.option("--image-scale", default=1.0, show_default=True, type=float,
+              help="1.0 copies the JPEG bytes unchanged; e.g. 0.4 re-encodes at 640x360 and scales the intrinsics.")
+@click.option("--no-images", is_flag=True, help="Store no image bytes (for sets written with `synth --no-images`).")
+@click.option("--scenes-per-shard", default=10, show_default=True, help="Whole scenes per Parquet shard.")
+@click.option("--resume", is_flag=True, help="Keep the shards of an interrupted run that verify; convert the rest.")
+@click.option("--skip-bad", is_flag=True, help="Skip (and count in the manifest) samples or scenes with bad input.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def convert(dataroot: Path, out: Path, version: str, split: str, workers: int, image_scale: float, no_images: bool,
+            scenes_per_shard: int, resume: bool, skip_bad: bool, quiet: bool) -> None:
+    """Convert the nuScenes-format logs in DATAROOT into Parquet shards in OUT (one row per keyframe)."""
+    from genad_data.convert.pipeline import ConvertConfig, convert as run
+    from genad_data.nuscenes.tables import DatasetError
+
+    try:
+        cfg = ConvertConfig(dataroot=dataroot, out_dir=out, version=version, split=split, workers=workers,
+                            image_scale=image_scale, include_images=not no_images,
+                            scenes_per_shard=scenes_per_shard, resume=resume, skip_bad=skip_bad)
+        summary = run(cfg, progress=not quiet)
+    except (DatasetError, ValueError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    click.echo(f"wrote {summary.rows} keyframes in {summary.shards} shards to {out} "
+               f"({summary.reused_shards} reused) in {summary.seconds:.1f} s; skipped: "
+               + ", ".join(f"{v} {k}" for k, v in summary.skipped.items()))
+
+
+@main.command()
+@click.argument("shards", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
+def inspect(shards: Path, as_json: bool) -> None:
+    """Summarise SHARDS: scenes, keyframes, boxes and map elements per class, commands, CAN coverage, skips."""
+    from genad_data.shards.inspect import format_report, inspect_shards
+    from genad_data.shards.reader import ShardError, Shards
+
+    try:
+        report = inspect_shards(Shards.open(shards))
+    except ShardError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    click.echo(json.dumps(report, indent=1) if as_json else format_report(report))
+
+
+@main.command()
+@click.argument("shards", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--sample", "sample_token", required=True, help="Sample token of the keyframe.")
+@click.option("--out", "out_png", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG to write.")
+def show(shards: Path, sample_token: str, out_png: Path) -> None:
+    """Draw one keyframe of SHARDS: the bird's-eye view beside the 6 cameras with the boxes projected."""
+    from genad_data.atomic_io import write_bytes
+    from genad_data.drawing import encode_png
+    from genad_data.shards.reader import ShardError, Shards
+    from genad_data.shards.show import keyframe_image
+
+    try:
+        kf = Shards.open(shards).keyframe(sample_token)
+    except (ShardError, KeyError) as exc:
+        click.echo(f"error: {exc.args[0]}", err=True)
+        sys.exit(2)
+    write_bytes(out_png, encode_png(keyframe_image(kf)))
     click.echo(f"wrote {out_png}")
 
 

@@ -19,6 +19,17 @@ def quaternion_to_matrix(q_wxyz) -> np.ndarray:
     ])
 
 
+def quaternions_to_matrices(q_wxyz: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`quaternion_to_matrix`: quaternions (N, 4) [w, x, y, z] → rotation matrices (N, 3, 3)."""
+    q = np.asarray(q_wxyz, dtype=np.float64).reshape(-1, 4)
+    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=1)
+
+
 def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
     """Quaternion [w, x, y, z] (w >= 0) of a rotation matrix (3, 3)."""
     m = np.asarray(rotation, dtype=np.float64)

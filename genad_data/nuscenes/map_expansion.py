@@ -42,12 +42,13 @@ class MapExpansion:
             raise DatasetError(f"{self.path}: {where} refers to missing node {exc.args[0]!r}") from None
 
     def polygon(self, token: str) -> shapely.Polygon:
-        """The polygon (with holes) of a polygon token."""
+        """The polygon (with holes) of a polygon token; holes without nodes are left out (as the devkit)."""
         rec = self._polygons.get(token)
         if rec is None:
             raise DatasetError(f"{self.path}: no polygon with token {token!r}")
         shell = self._coords(rec["exterior_node_tokens"], f"polygon {token}")
-        holes = [self._coords(h["node_tokens"], f"polygon {token} hole") for h in rec.get("holes", [])]
+        holes = [self._coords(h["node_tokens"], f"polygon {token} hole") for h in rec.get("holes", [])
+                 if h.get("node_tokens")]
         return shapely.Polygon(shell, holes)
 
     def line(self, token: str) -> shapely.LineString:

@@ -24,3 +24,30 @@ TABLE_FIELDS: Final[dict[str, tuple[str, ...]]] = {
 
 #: The 13 tables of a nuScenes version folder.
 TABLES: Final[tuple[str, ...]] = tuple(sorted(TABLE_FIELDS))
+
+#: (table, field) → the table the field refers to. ``prev``/``next`` may be "" at the ends of a chain;
+#: list-valued fields (``attribute_tokens``, ``log_tokens``) refer with every element.
+FOREIGN_KEYS: Final[dict[tuple[str, str], str]] = {
+    ("calibrated_sensor", "sensor_token"): "sensor",
+    ("instance", "category_token"): "category",
+    ("instance", "first_annotation_token"): "sample_annotation",
+    ("instance", "last_annotation_token"): "sample_annotation",
+    ("map", "log_tokens"): "log",
+    ("sample", "scene_token"): "scene",
+    ("sample", "prev"): "sample",
+    ("sample", "next"): "sample",
+    ("sample_annotation", "sample_token"): "sample",
+    ("sample_annotation", "instance_token"): "instance",
+    ("sample_annotation", "attribute_tokens"): "attribute",
+    ("sample_annotation", "visibility_token"): "visibility",
+    ("sample_annotation", "prev"): "sample_annotation",
+    ("sample_annotation", "next"): "sample_annotation",
+    ("sample_data", "sample_token"): "sample",
+    ("sample_data", "ego_pose_token"): "ego_pose",
+    ("sample_data", "calibrated_sensor_token"): "calibrated_sensor",
+    ("sample_data", "prev"): "sample_data",
+    ("sample_data", "next"): "sample_data",
+    ("scene", "log_token"): "log",
+    ("scene", "first_sample_token"): "sample",
+    ("scene", "last_sample_token"): "sample",
+}

@@ -9,7 +9,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from genad_data.nuscenes.schema import TABLES
+from genad_data.nuscenes.schema import FOREIGN_KEYS, TABLES
 
 
 class DatasetError(ValueError):
@@ -26,8 +26,11 @@ class NuScenesTables:
     by_token: dict[str, dict[str, dict]] = field(default_factory=dict)
 
     @classmethod
-    def load(cls, dataroot: Path | str, version: str) -> "NuScenesTables":
+    def load(cls, dataroot: Path | str, version: str, check_references: bool = True) -> "NuScenesTables":
+        """Load and index the tables; with ``check_references`` a dangling token raises (see ``dangling``)."""
         root = Path(dataroot)
+        if not (root / version).is_dir():
+            raise DatasetError(f"{root / version}: no such version folder (is --version right?)")
         out = cls(root, version)
         for name in TABLES:
             path = root / version / f"{name}.json"
@@ -47,7 +50,31 @@ class NuScenesTables:
             out.records[name] = records
             out.by_token[name] = index
         out._link()
+        if check_references:
+            problems = out.dangling()
+            if problems:
+                raise DatasetError(problems[0] + (f" (and {len(problems) - 1} more dangling references)"
+                                                  if len(problems) > 1 else ""))
         return out
+
+    def path_of(self, table: str) -> Path:
+        return self.dataroot / self.version / f"{table}.json"
+
+    def dangling(self) -> list[str]:
+        """Every reference to a missing record, as messages naming the file, the record and the field."""
+        problems = []
+        for (table, fld), target in FOREIGN_KEYS.items():
+            index = self.by_token[target]
+            for rec in self.records[table]:
+                value = rec.get(fld, "")
+                values = value if isinstance(value, list) else [value]
+                for v in values:
+                    if v == "" and fld in ("prev", "next"):
+                        continue
+                    if v not in index:
+                        problems.append(f"{self.path_of(table)}: record {rec['token']} field {fld!r} refers to "
+                                        f"missing {target} {v!r}")
+        return problems
 
     def get(self, table: str, token: str) -> dict:
         """The record of ``table`` with ``token``; a DatasetError names a dangling token."""
@@ -63,7 +90,11 @@ class NuScenesTables:
         calibs = self.by_token["calibrated_sensor"]
         self.channel_of: dict[str, str] = {}
         for sd in self.records["sample_data"]:
-            channel = sensors[calibs[sd["calibrated_sensor_token"]]["sensor_token"]]["channel"]
+            calib = calibs.get(sd.get("calibrated_sensor_token", ""))
+            sensor = sensors.get(calib["sensor_token"]) if calib else None
+            if sensor is None:
+                continue  # a dangling reference: reported by dangling()
+            channel = sensor["channel"]
             self.channel_of[sd["token"]] = channel
             if sd.get("is_key_frame"):
                 self.sample_data_by_channel.setdefault(sd["sample_token"], {})[channel] = sd["token"]

@@ -14,17 +14,12 @@ import shapely
 from genad_data.atomic_io import write_bytes
 from genad_data.boxes import box_corners_batch
 from genad_data.classes import detection_class
+from genad_data.drawing import CLASS_COLORS, EGO_FUTURE_COLOR, draw_wireframe, encode_png, label
 from genad_data.frames import transform_matrix
 from genad_data.nuscenes.map_expansion import MapExpansion
 from genad_data.nuscenes.tables import NuScenesTables
 from genad_data.synth.scenario import EGO_CENTER_AHEAD_OF_REAR_AXLE_M, EGO_SIZE_WLH_M
 
-#: BGR colours of the detection classes in the bird's-eye view and on the images.
-CLASS_COLORS = {
-    "car": (60, 160, 255), "truck": (0, 110, 230), "construction_vehicle": (0, 200, 230), "bus": (0, 70, 200),
-    "trailer": (80, 80, 200), "barrier": (180, 180, 180), "motorcycle": (200, 60, 200), "bicycle": (230, 120, 230),
-    "pedestrian": (60, 220, 60), "traffic_cone": (0, 140, 255), None: (150, 150, 150),
-}
 BEV_RANGE_M = (-30.0, 50.0, -40.0, 40.0)   # x_min, x_max (forward), y_min, y_max (left), ego frame
 BEV_PX_PER_M = 8.0
 
@@ -72,13 +67,9 @@ def _camera_panel(root: Path, tables: NuScenesTables, sd_token: str, anns: list[
             if uv[:, 0].max() < 0 or uv[:, 0].min() > image.shape[1] or uv[:, 1].max() < 0 or uv[:, 1].min() > image.shape[0]:
                 continue
             color = CLASS_COLORS[detection_class(tables.category_of(ann))]
-            pts = np.round(uv).astype(np.int32)
-            for a, b in ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7)):
-                cv2.line(image, tuple(pts[a]), tuple(pts[b]), color, 1, cv2.LINE_AA)
-            cv2.line(image, tuple(pts[0]), tuple(pts[2]), color, 1, cv2.LINE_AA)  # front face cross
-            cv2.line(image, tuple(pts[1]), tuple(pts[3]), color, 1, cv2.LINE_AA)
+            draw_wireframe(image, uv, color)
     image = cv2.resize(image, (width, width * image.shape[0] // image.shape[1]), interpolation=cv2.INTER_AREA)
-    cv2.putText(image, channel, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    label(image, channel)
     return image
 
 
@@ -148,19 +139,16 @@ def _bev_panel(root: Path, tables: NuScenesTables, sample: dict, lidar_sd: str, 
         path.append(tables.get("ego_pose", sd["ego_pose_token"])["translation"][:2])
     path_px = np.round(px(np.array(path))).astype(np.int32)
     cv2.polylines(img, [path_px[: now + 1]], False, (160, 160, 160), 2, cv2.LINE_AA)
-    cv2.polylines(img, [path_px[now: now + 7]], False, (255, 0, 255), 3, cv2.LINE_AA)
+    cv2.polylines(img, [path_px[now: now + 7]], False, EGO_FUTURE_COLOR, 3, cv2.LINE_AA)
     half_l, half_w = EGO_SIZE_WLH_M[1] / 2, EGO_SIZE_WLH_M[0] / 2
     c = EGO_CENTER_AHEAD_OF_REAR_AXLE_M  # the ego frame's origin is the rear axle
     ego = np.array([[c + half_l, half_w], [c + half_l, -half_w], [c - half_l, -half_w], [c - half_l, half_w]])
     ego_px = np.stack([(y1 - ego[:, 1]) * BEV_PX_PER_M, (x1 - ego[:, 0]) * BEV_PX_PER_M], axis=1)
     cv2.fillPoly(img, [np.round(ego_px).astype(np.int32)], (255, 255, 255))
-    cv2.putText(img, "BEV (ego frame, 8 px/m)", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    label(img, "BEV (ego frame, 8 px/m)")
     return img
 
 
 def write_preview(path: Path | str, image: np.ndarray) -> None:
     """Write a PNG (atomically)."""
-    ok, buf = cv2.imencode(".png", image)
-    if not ok:
-        raise RuntimeError("PNG encoding failed")
-    write_bytes(path, buf.tobytes())
+    write_bytes(path, encode_png(image))

@@ -1,0 +1,1 @@
+"""``genad-data convert``: nuScenes-format logs → sharded Parquet (one row per keyframe)."""

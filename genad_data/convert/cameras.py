@@ -1,0 +1,154 @@
+"""Camera columns of a keyframe: the 6 keyframe images (VAD order) with calibration and projection.
+
+Frames: ``calibrated_sensor`` of a camera is its optical frame (x right, y down, z forward) → ego; each camera
+image has its own ego pose (its exposure is a few ms off the LIDAR_TOP keyframe). ``ego2img`` maps the
+*keyframe's* ego frame to pixels of the stored image, compensating the ego motion between the keyframe and
+the exposure: ego2img = K4 · (cam2ego)⁻¹ · (camera's ego2global)⁻¹ · (keyframe's ego2global), where K4 is the
+4x4 identity with K in its top-left 3x3, so [u·d, v·d, d, 1] = ego2img · [x, y, z, 1] (d = depth in metres).
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from genad_data.classes import CAMERA_CHANNELS
+from genad_data.convert.ego import keyframe_sample_data, record_transform, table_path
+from genad_data.nuscenes.tables import DatasetError, NuScenesTables
+
+JPEG_QUALITY = 95
+
+
+def read_image_bytes(path: Path | str) -> bytes:
+    """The file's bytes, unchanged (raises ``OSError``, e.g. ``FileNotFoundError``)."""
+    return Path(path).read_bytes()
+
+
+def camera_columns(tables: NuScenesTables, sample: dict, ego2global: np.ndarray, image_scale: float = 1.0,
+                   read_images: bool = True) -> dict:
+    """The ``cam_*`` and ``ego2img`` columns of ``sample`` for ``CAMERA_CHANNELS`` (VAD order).
+
+    ``image_scale == 1.0`` stores the JPEG files byte for byte (size from the sample_data record). Otherwise
+    each image is decoded, resized with ``cv2.INTER_AREA`` to round(W·s) × round(H·s), re-encoded as JPEG
+    (quality 95), and the first two rows of K are scaled by the actual width / height ratios. ``ego2global``
+    is the keyframe's ego pose (4x4 ego → global, ``genad_data.convert.ego.keyframe_ego2global``).
+    ``read_images=False`` stores empty bytes without touching the files; sizes, K and ``ego2img`` are those
+    the scaled images would have (computed from the sample_data record's size).
+    """
+    if not (math.isfinite(image_scale) and image_scale > 0.0):
+        raise ValueError(f"image_scale must be a positive number, got {image_scale!r}")
+    ego2global = np.asarray(ego2global, dtype=np.float64)
+    columns: dict[str, list] = {name: [] for name in (
+        "cam_channel", "cam_jpeg", "cam_width", "cam_height", "cam_intrinsic", "cam2ego", "ego2img",
+        "cam_timestamp_us")}
+    for channel in CAMERA_CHANNELS:
+        sd = keyframe_sample_data(tables, sample, channel)
+        calib = tables.get("calibrated_sensor", sd["calibrated_sensor_token"])
+        cam2ego = record_transform(tables, "calibrated_sensor", calib)
+        cam_ego2global = record_transform(tables, "ego_pose", tables.get("ego_pose", sd["ego_pose_token"]))
+        intrinsic = _intrinsic(tables, calib)
+        width, height = _image_size(tables, sd)
+        if read_images:
+            jpeg, width, height, intrinsic = _image(tables, sd, (width, height), intrinsic, image_scale)
+        else:
+            jpeg = b""
+            new_size = scaled_size((width, height), image_scale)
+            width, height, intrinsic = *new_size, scaled_intrinsic(intrinsic, (width, height), new_size)
+        columns["cam_channel"].append(channel)
+        columns["cam_jpeg"].append(jpeg)
+        columns["cam_width"].append(width)
+        columns["cam_height"].append(height)
+        columns["cam_intrinsic"].append(intrinsic.ravel().tolist())
+        columns["cam2ego"].append(cam2ego.ravel().tolist())
+        columns["ego2img"].append(ego2img(intrinsic, cam2ego, cam_ego2global, ego2global).ravel().tolist())
+        columns["cam_timestamp_us"].append(int(sd["timestamp"]))
+    return columns
+
+
+def ego2img(intrinsic: np.ndarray, cam2ego: np.ndarray, cam_ego2global: np.ndarray,
+            keyframe_ego2global: np.ndarray) -> np.ndarray:
+    """4x4 keyframe ego → image: K4 · (cam2ego)⁻¹ · (cam_ego2global)⁻¹ · keyframe_ego2global."""
+    k4 = np.eye(4)
+    k4[:3, :3] = intrinsic
+    return k4 @ _rigid_inverse(cam2ego) @ _rigid_inverse(cam_ego2global) @ keyframe_ego2global
+
+
+def _rigid_inverse(m: np.ndarray) -> np.ndarray:
+    """[Rᵀ | −Rᵀt] of a 4x4 [R | t]."""
+    out = np.eye(4)
+    out[:3, :3] = m[:3, :3].T
+    out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
+    return out
+
+
+def _intrinsic(tables: NuScenesTables, calib: dict) -> np.ndarray:
+    value = calib.get("camera_intrinsic")
+    try:
+        k = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        k = None
+    if k is None or k.shape != (3, 3) or not np.all(np.isfinite(k)):
+        raise DatasetError(f"{table_path(tables, 'calibrated_sensor')}: record {calib.get('token')!r}: field "
+                           f"'camera_intrinsic' must be a 3x3 matrix of finite numbers, got {value!r}")
+    return k
+
+
+def _image_size(tables: NuScenesTables, sd: dict) -> tuple[int, int]:
+    out = []
+    for field in ("width", "height"):
+        value = sd.get(field)
+        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+            raise DatasetError(f"{table_path(tables, 'sample_data')}: record {sd['token']!r}: field {field!r} "
+                               f"must be a positive integer (pixels) for a camera image, got {value!r}")
+        out.append(value)
+    return out[0], out[1]
+
+
+def scaled_size(size: tuple[int, int], scale: float) -> tuple[int, int]:
+    """(round(W·s), round(H·s)), at least 1 px each; the size itself for scale 1."""
+    if scale == 1.0:
+        return size
+    return max(1, round(size[0] * scale)), max(1, round(size[1] * scale))
+
+
+def scaled_intrinsic(intrinsic: np.ndarray, size: tuple[int, int], new_size: tuple[int, int]) -> np.ndarray:
+    """K for an image resized from ``size`` to ``new_size`` (W, H): rows 0 and 1 times the width / height ratio."""
+    k = np.array(intrinsic, dtype=np.float64)
+    k[0] *= new_size[0] / size[0]
+    k[1] *= new_size[1] / size[1]
+    return k
+
+
+def _image(tables: NuScenesTables, sd: dict, size: tuple[int, int], intrinsic: np.ndarray,
+           scale: float) -> tuple[bytes, int, int, np.ndarray]:
+    """(JPEG bytes, width, height, K) of the sample_data's image: the file's bytes for scale 1, else resized."""
+    path = tables.dataroot / sd["filename"]
+    try:
+        jpeg = read_image_bytes(path)
+    except OSError as exc:
+        raise DatasetError(f"{path}: cannot read the image of sample_data {sd['token']!r} (field 'filename' "
+                           f"= {sd['filename']!r}): {exc.strerror or exc}") from exc
+    if scale == 1.0:
+        return jpeg, size[0], size[1], intrinsic
+    return _rescaled(sd, path, jpeg, size, intrinsic, scale)
+
+
+def _rescaled(sd: dict, path: Path, jpeg: bytes, size: tuple[int, int],
+              intrinsic: np.ndarray, scale: float) -> tuple[bytes, int, int, np.ndarray]:
+    """(JPEG bytes, width, height, K) of the image resized by ``scale``."""
+    image = cv2.imdecode(np.frombuffer(jpeg, dtype=np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DatasetError(f"{path}: the image of sample_data {sd['token']!r} (field 'filename') is not a "
+                           f"decodable image")
+    height, width = image.shape[:2]
+    if (width, height) != size:
+        raise DatasetError(f"{path}: the image is {width}x{height} px but sample_data {sd['token']!r} says "
+                           f"{size[0]}x{size[1]} (fields 'width', 'height')")
+    new_w, new_h = scaled_size(size, scale)
+    resized = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
+    ok, encoded = cv2.imencode(".jpg", resized, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise RuntimeError(f"JPEG encoding of {path} failed")
+    return encoded.tobytes(), new_w, new_h, scaled_intrinsic(intrinsic, size, (new_w, new_h))

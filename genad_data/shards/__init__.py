@@ -1,0 +1,1 @@
+"""The Parquet shards: one row per keyframe; the only interface between genad_data and everyone else."""
