@@ -1,4 +1,4 @@
-"""``make demo``: synthesise a small world and draw one of its keyframes."""
+"""``make demo``: synthesise a small world, convert it to shards, print the inspect summary and draw a keyframe."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,9 +12,15 @@ import click
 @click.option("--keyframes-per-scene", default=20, show_default=True)
 @click.option("--seed", default=0, show_default=True)
 def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> None:
-    """Write a small synthetic nuScenes-format dataset and a PNG of one keyframe."""
+    """Write a small synthetic nuScenes-format dataset, convert it, and draw one keyframe from each."""
     from genad_data.synth.generate import SynthConfig, synthesize
+    from genad_data.atomic_io import write_bytes
+    from genad_data.convert.pipeline import ConvertConfig, convert
+    from genad_data.drawing import encode_png
     from genad_data.nuscenes.tables import NuScenesTables
+    from genad_data.shards.inspect import format_report, inspect_shards
+    from genad_data.shards.reader import Shards
+    from genad_data.shards.show import keyframe_image
     from genad_data.synth.preview import keyframe_preview, write_preview
 
     data = out_dir / "nuscenes"
@@ -22,9 +28,17 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> Non
     png = out_dir / "keyframe.png"
     tables = NuScenesTables.load(data, summary.version)
     write_preview(png, keyframe_preview(data, summary.version, _busiest_keyframe(tables), tables=tables))
+    shards_dir = out_dir / "shards"
+    converted = convert(ConvertConfig(dataroot=data, out_dir=shards_dir, version=summary.version), progress=False)
+    shards_png = out_dir / "keyframe_from_shards.png"
+    shards = Shards.open(shards_dir)
+    write_bytes(shards_png, encode_png(keyframe_image(shards.keyframe(_busiest_keyframe(tables)))))
+    click.echo(format_report(inspect_shards(shards)))
+    click.echo("")
     click.echo(f"dataset:  {data}  ({summary.counts['sample']} keyframes, {summary.counts['sample_annotation']} boxes,"
                f" {summary.seconds:.0f} s)")
-    click.echo(f"picture:  {png}")
+    click.echo(f"shards:   {shards_dir}  ({converted.rows} rows, {converted.seconds:.0f} s)")
+    click.echo(f"pictures: {png} (from the nuScenes files), {shards_png} (from the shards)")
 
 
 def _busiest_keyframe(tables) -> str:
