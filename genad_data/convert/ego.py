@@ -20,11 +20,11 @@ from genad_data.classes import LIDAR_CHANNEL
 from genad_data.frames import quaternion_to_matrix, quaternion_yaw, transform_matrix, wrap_angle
 from genad_data.nuscenes.can_bus import PoseMessages
 from genad_data.nuscenes.tables import DatasetError, NuScenesTables
-from genad_data.shards.schema import NUM_FUTURE, NUM_HISTORY
+from genad_data.shards.schema import COMMANDS, NUM_FUTURE, NUM_HISTORY
 
 #: Lateral threshold of VAD's driving command: |x| of the LiDAR origin at 3 s in the current LIDAR_TOP frame (m).
 COMMAND_THRESHOLD_M = 2.0
-COMMAND_RIGHT, COMMAND_LEFT, COMMAND_STRAIGHT = 0, 1, 2   # index into genad_data.shards.schema.COMMANDS
+COMMAND_RIGHT, COMMAND_LEFT, COMMAND_STRAIGHT = (COMMANDS.index(c) for c in ("right", "left", "straight"))
 STATE_FROM_CAN, STATE_FROM_POSES = "can_bus", "poses"
 
 
