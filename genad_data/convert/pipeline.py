@@ -1,7 +1,7 @@
 """``genad-data convert``: nuScenes-format logs → Parquet shards plus ``manifest.json``.
 
 Scenes are converted in parallel, a shard (``shard-NNNNN.parquet``, ``scenes_per_shard`` whole scenes,
-rows sorted by scene then time) at a time. Every shard is written under a temporary name and renamed
+rows sorted by scene then time, a row group per scene) at a time; a worker holds one scene's rows at a time. Every shard is written under a temporary name and renamed
 when complete, and the manifest is rewritten (atomically) after every shard, so an interrupted run leaves
 only complete shards listed; ``resume`` keeps the listed shards whose checksum verifies and converts the
 rest. With ``skip_bad`` a sample or scene with bad input is skipped and counted in the manifest instead of
@@ -151,27 +151,28 @@ def _convert_shard(job: tuple[int, list[str]]) -> dict:
     index, scene_tokens = job
     ctx = _CTX
     out = Path(ctx.cfg.out_dir)
-    rows, skipped_samples, skipped_scenes, names = [], [], [], []
-    for token in scene_tokens:
-        scene = ctx.tables.get("scene", token)
-        try:
-            scene_rows, skipped = _scene_rows(ctx, scene)
-        except DatasetError as exc:
-            if not ctx.cfg.skip_bad:
-                raise
-            skipped_scenes.append({"scene": scene["name"], "reason": str(exc)})
-            continue
-        rows.extend(scene_rows)
-        skipped_samples.extend(skipped)
-        names.append(scene["name"])
     name = f"shard-{index:05d}.parquet"
-    path = out / name
-    tmp = out / (name + ".partial")
-    table = pa.Table.from_pylist(rows, schema=SCHEMA)
-    pq.write_table(table, tmp, compression="zstd", row_group_size=64)
+    path, tmp = out / name, out / (name + ".partial")
+    skipped_samples, skipped_scenes, names, n_rows = [], [], [], 0
+    # One scene in memory at a time: each scene becomes a row group of the shard.
+    with pq.ParquetWriter(tmp, SCHEMA, compression="zstd") as writer:
+        for token in scene_tokens:
+            scene = ctx.tables.get("scene", token)
+            try:
+                rows, skipped = _scene_rows(ctx, scene)
+            except DatasetError as exc:
+                if not ctx.cfg.skip_bad:
+                    raise
+                skipped_scenes.append({"scene": scene["name"], "reason": str(exc)})
+                continue
+            if rows:
+                writer.write_table(pa.Table.from_pylist(rows, schema=SCHEMA))
+            n_rows += len(rows)
+            skipped_samples.extend(skipped)
+            names.append(scene["name"])
     digest = _sha256(tmp)
     os.replace(tmp, path)
-    return {"file": name, "index": index, "rows": len(rows), "scenes": names, "sha256": digest,
+    return {"file": name, "index": index, "rows": n_rows, "scenes": names, "sha256": digest,
             "skipped": {"scenes": skipped_scenes, "samples": skipped_samples}}
 
 
