@@ -61,6 +61,49 @@ def _shaper(field: pa.Field):
     return lambda v: np.asarray(v, dtype=dtype).reshape(tail)
 
 
+def _element_shape(field: pa.Field) -> tuple[tuple[int, ...], type]:
+    """Shape of one list element (e.g. (3,) for 'Nx3', (3, 3) for '6x3x3') and the numpy dtype of the leaves."""
+    shape = (field.metadata or {}).get(b"shape", b"").decode()
+    dims = shape.split("x")[1:] if shape and "P_i" not in shape else []
+    leaf = field.type
+    while pa.types.is_list(leaf) or pa.types.is_fixed_size_list(leaf):
+        leaf = leaf.value_type
+    dtype = bool if pa.types.is_boolean(leaf) else (np.float64 if pa.types.is_floating(leaf) else np.int64)
+    return tuple(int(d) for d in dims), dtype
+
+
+def _column_values(field: pa.Field, column: pa.Array) -> list:
+    """Per-row values of one column of a batch, converted in bulk (numpy splits instead of per-row lists)."""
+    t = field.type
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks()
+    n = len(column)
+    if pa.types.is_fixed_size_list(t) and pa.types.is_primitive(t.value_type):
+        shaper = _shaper(field)
+        flat = column.flatten().to_numpy(zero_copy_only=False).reshape(n, t.list_size)
+        return [shaper(v) for v in flat]
+    if pa.types.is_list(t):
+        inner = t.value_type
+        offsets = column.offsets.to_numpy()
+        values = column.values
+        if pa.types.is_fixed_size_list(inner) and pa.types.is_primitive(inner.value_type):
+            tail, dtype = _element_shape(field)
+            flat = values.flatten().to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+            flat = flat.reshape((len(values),) + tail)
+            return [flat[offsets[i]:offsets[i + 1]] for i in range(n)]
+        if pa.types.is_primitive(inner) and not pa.types.is_boolean(inner):
+            _, dtype = _element_shape(field)
+            flat = values.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+            return [flat[offsets[i]:offsets[i + 1]] for i in range(n)]
+        if pa.types.is_list(inner):  # polylines: list<list<fixed_size_list<f64, 2>>>
+            inner_offsets = values.offsets.to_numpy()
+            pts = values.values.flatten().to_numpy(zero_copy_only=False).reshape(-1, 2)
+            lines = [pts[inner_offsets[j]:inner_offsets[j + 1]] for j in range(len(values))]
+            return [lines[offsets[i]:offsets[i + 1]] for i in range(n)]
+    shaper = _shaper(field)
+    return [shaper(v) for v in column.to_pylist()]
+
+
 class Shards:
     """A converted dataset: ``manifest.json`` and the Parquet shards it lists."""
 
@@ -108,11 +151,10 @@ class Shards:
                 batch_size: int = 64) -> Iterator[Keyframe]:
         """Typed keyframes, one at a time (reads ``batch_size`` rows at a time; rows keep the shards' order)."""
         names = list(columns) if columns else SCHEMA.names
-        shapers = {n: _shaper(SCHEMA.field(n)) for n in names}
         for batch in self.dataset().to_batches(columns=names, filter=_split_filter(split), batch_size=batch_size):
-            cols = {n: batch.column(n).to_pylist() for n in names}
+            cols = {n: _column_values(SCHEMA.field(n), batch.column(n)) for n in names}
             for i in range(batch.num_rows):
-                yield Keyframe({n: shapers[n](cols[n][i]) for n in names})
+                yield Keyframe({n: cols[n][i] for n in names})
 
     def keyframe(self, sample_token: str, columns: Sequence[str] | None = None) -> Keyframe:
         """The keyframe of a sample token; KeyError if no shard has it."""
