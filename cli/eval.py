@@ -1,15 +1,91 @@
 """``genad-eval``: score end-to-end driving predictions against the ground truth in the shards."""
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import click
+
+PROTOCOL_CHOICES = ["genad", "vad", "uniad", "bevplanner", "strict", "all"]
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 def main() -> None:
-    """genad-eval: a standalone evaluator for planning, motion, map and detection.
+    """genad-eval: a standalone evaluator for planning, motion, map and detection (predictions.json vs shards)."""
 
-    Its commands (`score`, `baseline`) arrive with the evaluator; this release has none yet.
-    """
+
+@main.command()
+@click.argument("predictions", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--gt", "gt_path", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="The shards folder (genad-data convert output).")
+@click.option("--split", default="val", show_default=True, type=click.Choice(["train", "val", "test", "all"]))
+@click.option("--protocol", default="genad", show_default=True, type=click.Choice(PROTOCOL_CHOICES),
+              help="Which published evaluation to reproduce (all: every one).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), help="Write metrics.json here.")
+@click.option("--markdown", "md_path", type=click.Path(dir_okay=False, path_type=Path), help="Write a Markdown report.")
+@click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path), help="Write PNG plots here.")
+@click.option("--allow-partial", is_flag=True, help="Score the samples present and report how many are missing.")
+@click.option("--workers", default=1, show_default=True, help="Processes (for large sets).")
+def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path: Path | None, md_path: Path | None,
+          plots_dir: Path | None, allow_partial: bool, workers: int) -> None:
+    """Score PREDICTIONS (predictions.json) against the ground truth in the shards."""
+    from genad_data.atomic_io import write_bytes
+    from genad_data.shards.reader import ShardError
+    from genad_eval.predictions import PredictionError
+    from genad_eval.protocols import PROTOCOLS, headline_keys
+    from genad_eval.report import console_report, markdown_report, write_metrics_json, write_plots
+    from genad_eval.score import score_file
+
+    names = list(PROTOCOLS) if protocol == "all" else [protocol]
+    try:
+        report = score_file(predictions, gt_path, split=split, protocols=names, allow_partial=allow_partial,
+                            workers=workers)
+    except (PredictionError, ShardError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    headlines = headline_keys(names)
+    click.echo(console_report(report, headlines))
+    if json_path:
+        write_metrics_json(json_path, report)
+    if md_path:
+        write_bytes(md_path, markdown_report(report, headlines).encode())
+    if plots_dir:
+        for p in write_plots(plots_dir, report, headlines):
+            click.echo(f"plot: {p}")
+
+
+@main.command()
+@click.argument("name", type=click.Choice(["stationary", "constant-velocity", "ego-mlp", "oracle"]))
+@click.option("--gt", "gt_path", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="The shards folder.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="predictions.json to write.")
+@click.option("--split", default="val", show_default=True, type=click.Choice(["train", "val", "test", "all"]),
+              help="Samples to predict (ego-mlp trains on the train split).")
+@click.option("--frame", default="ego", show_default=True, type=click.Choice(["ego", "lidar"]))
+@click.option("--seed", default=0, show_default=True)
+def baseline(name: str, gt_path: Path, out_path: Path, split: str, frame: str, seed: int) -> None:
+    """Write the predictions of a reference method: stationary, constant-velocity, ego-mlp or oracle."""
+    from genad_data.atomic_io import write_json
+    from genad_data.shards.reader import ShardError
+    from genad_eval import baselines
+    from genad_eval.ground_truth import load_ground_truth
+
+    try:
+        gt = load_ground_truth(gt_path, split)
+        if name == "ego-mlp":
+            train = load_ground_truth(gt_path, "train")
+            if not train:
+                raise ShardError(f"{gt_path}: no train split to fit the ego-MLP on")
+            doc = baselines.ego_mlp(train, gt, frame, seed)
+        else:
+            doc = {"stationary": baselines.stationary, "constant-velocity": baselines.constant_velocity,
+                   "oracle": baselines.oracle}[name](gt, frame)
+    except ShardError as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
+    write_json(out_path, doc)
+    click.echo(f"wrote {out_path}: {name}, {len(doc['results'])} samples, {frame} frame")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,129 @@
+"""Reference planners and an oracle that write ``predictions.json``.
+
+* ``stationary``: the ego stays where it is.
+* ``constant-velocity``: the ego keeps its current velocity (from the ego state: CAN bus or poses).
+* ``ego-mlp``: an MLP on ego status only (velocity, acceleration, yaw rate, history, driving command), in the
+  spirit of AD-MLP; trained on the train split in seconds. It sees no sensor, so it shows how far ego status
+  alone gets on a dataset.
+* ``oracle``: copies the ground truth (plan, agents with their futures, map); its scores are perfect except
+  where a protocol's own quirk prevents it (docs/evaluation.md lists them).
+"""
+from __future__ import annotations
+
+from typing import Final
+
+import numpy as np
+
+from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
+from genad_eval.frames import eval_from_ego, gt_plan_path, points_to, yaws_to
+from genad_eval.ground_truth import SampleGT
+from genad_eval.predictions import FORMAT, VERSION
+
+BASELINES: Final[tuple[str, ...]] = ("stationary", "constant-velocity", "ego-mlp", "oracle")
+STEP_S: Final[float] = 0.5
+TIMES_S: Final[np.ndarray] = STEP_S * np.arange(1, 7)
+
+
+def _document(method: str, frame: str, results: dict, uses_ego_status: bool) -> dict:
+    return {"meta": {"format": FORMAT, "version": VERSION, "method": method, "frame": frame,
+                     "uses_ego_status": uses_ego_status, "uses_gt_command": method == "ego-mlp"},
+            "results": results}
+
+
+def _filled(path: np.ndarray, mask: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """A (6, 2) path with missing steps repeating the last valid position (``start`` before any)."""
+    out = np.empty((6, 2))
+    last = start
+    for k in range(6):
+        if mask[k]:
+            last = path[k]
+        out[k] = last
+    return out
+
+
+def _path_in_frame(gt: SampleGT, path_ego: np.ndarray, frame: str) -> np.ndarray:
+    """Positions of the reference point for ego-origin positions (6, 2) with the ego keeping its heading."""
+    r = eval_from_ego(gt, frame)
+    ref = np.zeros(2) if frame == "ego" else gt.lidar2ego[:2, 3]
+    return points_to(r, path_ego + ref)
+
+
+def stationary(gt: dict[str, SampleGT], frame: str = "ego") -> dict:
+    results = {t: {"plan": _path_in_frame(g, np.zeros((6, 2)), frame).tolist()} for t, g in gt.items()}
+    return _document("stationary", frame, results, uses_ego_status=False)
+
+
+def constant_velocity(gt: dict[str, SampleGT], frame: str = "ego") -> dict:
+    results = {t: {"plan": _path_in_frame(g, TIMES_S[:, None] * g.ego_velocity[None, :], frame).tolist()}
+               for t, g in gt.items()}
+    return _document("constant-velocity", frame, results, uses_ego_status=True)
+
+
+def oracle(gt: dict[str, SampleGT], frame: str = "ego") -> dict:
+    results = {}
+    for token, g in gt.items():
+        r = eval_from_ego(g, frame)
+        start = points_to(r, (np.zeros(2) if frame == "ego" else g.lidar2ego[:2, 3])[None])[0]
+        entry = {"plan": _filled(gt_plan_path(g, frame), g.ego_future_mask, start).tolist()}
+        agents = []
+        centers = points_to(r, g.box_center) if len(g.box_center) else np.zeros((0, 3))
+        yaws = yaws_to(r, g.box_yaw)
+        vel = np.nan_to_num(g.box_velocity).reshape(-1, 2) @ r[:2, :2].T   # velocities rotate only
+        for i in np.flatnonzero(g.box_label >= 0):
+            fut = points_to(r, g.box_future_poses[i][:, :2])
+            agents.append({"center": centers[i].tolist(), "size": g.box_size_wlh[i].tolist(), "yaw": float(yaws[i]),
+                           "velocity": vel[i].tolist(), "label": DETECTION_CLASSES[int(g.box_label[i])], "score": 1.0,
+                           **({"attribute": g.box_attribute[i]} if g.box_attribute[i] else {}),
+                           "trajectories": [_filled(fut, g.box_future_mask[i], centers[i][:2]).tolist()],
+                           "trajectory_scores": [1.0]})
+        entry["agents"] = agents
+        entry["map"] = [{"label": MAP_CLASSES[int(c)], "score": 1.0, "points": points_to(r, p).tolist()}
+                        for c, p in zip(g.map_class, g.map_points)]
+        results[token] = entry
+    return _document("oracle", frame, results, uses_ego_status=False)
+
+
+# ---------------------------------------------------------------------------------------------- ego-MLP
+
+def ego_status_features(g: SampleGT) -> np.ndarray:
+    """Inputs of the ego-MLP (ego frame): velocity (2), acceleration (2), yaw rate, history poses (4 × 3)
+    with their mask, and the driving command one-hot (3) — 25 values."""
+    hist = np.where(g.ego_history_mask[:, None], g.ego_history_poses, 0.0).ravel()
+    cmd = np.eye(3)[g.command]
+    return np.concatenate([g.ego_velocity, g.ego_acceleration, [g.ego_yaw_rate], hist,
+                           g.ego_history_mask.astype(np.float64), cmd])
+
+
+def train_ego_mlp(train: dict[str, SampleGT], seed: int = 0, epochs: int = 300):
+    """Fit the ego-MLP (25 → 128 → 128 → 12, L1 loss on the valid future steps of the ego origin)."""
+    import torch
+
+    torch.manual_seed(seed)
+    items = [g for g in train.values() if g.ego_future_mask.any()]
+    x = torch.tensor(np.stack([ego_status_features(g) for g in items]), dtype=torch.float32)
+    y = torch.tensor(np.stack([np.where(g.ego_future_mask[:, None], g.ego_future_poses[:, :2], 0.0) for g in items]),
+                     dtype=torch.float32)
+    m = torch.tensor(np.stack([g.ego_future_mask for g in items]), dtype=torch.float32)
+    mean, std = x.mean(0), x.std(0).clamp_min(1e-3)
+    net = torch.nn.Sequential(torch.nn.Linear(x.shape[1], 128), torch.nn.ReLU(), torch.nn.Linear(128, 128),
+                              torch.nn.ReLU(), torch.nn.Linear(128, 12))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(epochs):
+        pred = net((x - mean) / std).view(-1, 6, 2)
+        loss = ((pred - y).abs().sum(-1) * m).sum() / m.sum().clamp_min(1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return net.eval(), mean, std
+
+
+def ego_mlp(train: dict[str, SampleGT], gt: dict[str, SampleGT], frame: str = "ego", seed: int = 0) -> dict:
+    import torch
+
+    net, mean, std = train_ego_mlp(train, seed)
+    tokens = list(gt)
+    with torch.no_grad():
+        x = torch.tensor(np.stack([ego_status_features(gt[t]) for t in tokens]), dtype=torch.float32)
+        paths = net((x - mean) / std).view(-1, 6, 2).double().numpy()
+    results = {t: {"plan": _path_in_frame(gt[t], p, frame).tolist()} for t, p in zip(tokens, paths)}
+    return _document("ego-mlp", frame, results, uses_ego_status=True)
