@@ -5,8 +5,9 @@
 * ``ego-mlp``: an MLP on ego status only (velocity, acceleration, yaw rate, history, driving command), in the
   spirit of AD-MLP; trained on the train split in seconds. It sees no sensor, so it shows how far ego status
   alone gets on a dataset.
-* ``oracle``: copies the ground truth (plan, agents with their futures, map); its scores are perfect except
-  where a protocol's own quirk prevents it (docs/evaluation.md lists them).
+* ``oracle``: copies the ground truth the evaluation scores: the plan, the boxes of the detection classes
+  with at least one LiDAR or radar point (with their futures), and the map cut to the 60 m × 30 m patch; its
+  scores are perfect except where a protocol's own quirk prevents it (docs/evaluation.md lists them).
 """
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ from typing import Final
 import numpy as np
 
 from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
+from genad_eval import map_ap
 from genad_eval.frames import eval_from_ego, gt_plan_path, points_to, yaws_to
+from genad_eval.map_ap import clip_gt_map
 from genad_eval.ground_truth import SampleGT
 from genad_eval.predictions import FORMAT, VERSION
 
@@ -69,16 +72,22 @@ def oracle(gt: dict[str, SampleGT], frame: str = "ego") -> dict:
         centers = points_to(r, g.box_center) if len(g.box_center) else np.zeros((0, 3))
         yaws = yaws_to(r, g.box_yaw)
         vel = np.nan_to_num(g.box_velocity).reshape(-1, 2) @ r[:2, :2].T   # velocities rotate only
-        for i in np.flatnonzero(g.box_label >= 0):
-            fut = points_to(r, g.box_future_poses[i][:, :2])
+        # The boxes the evaluation can score: detection classes with at least one LiDAR or radar point.
+        evaluable = (g.box_label >= 0) & (g.box_num_lidar_pts + g.box_num_radar_pts > 0)
+        for i in np.flatnonzero(evaluable):
+            # Future centres at the current centre's height, moved with the full 3-D transform (as the
+            # motion ground truth is), so that a tilted LiDAR gives exactly the same positions.
+            fut_ego = np.column_stack([g.box_future_poses[i][:, :2], np.full(6, g.box_center[i][2])])
+            fut = points_to(r, fut_ego)[:, :2]
             agents.append({"center": centers[i].tolist(), "size": g.box_size_wlh[i].tolist(), "yaw": float(yaws[i]),
                            "velocity": vel[i].tolist(), "label": DETECTION_CLASSES[int(g.box_label[i])], "score": 1.0,
                            **({"attribute": g.box_attribute[i]} if g.box_attribute[i] else {}),
                            "trajectories": [_filled(fut, g.box_future_mask[i], centers[i][:2]).tolist()],
                            "trajectory_scores": [1.0]})
         entry["agents"] = agents
-        entry["map"] = [{"label": MAP_CLASSES[int(c)], "score": 1.0, "points": points_to(r, p).tolist()}
-                        for c, p in zip(g.map_class, g.map_points)]
+        # The map as the evaluator sees it: cut to the 60 m × 30 m patch of the map protocol.
+        entry["map"] = [{"label": MAP_CLASSES[c], "score": 1.0, "points": p.tolist()}
+                        for c, p in clip_gt_map(g, frame, map_ap.VAD)]
         results[token] = entry
     return _document("oracle", frame, results, uses_ego_status=False)
 

@@ -125,20 +125,21 @@ def write_plots(folder: Path, report: dict, headlines: dict[str, tuple[str, str]
         write_bytes(folder / name, buf.getvalue())
         written.append(folder / name)
 
-    steps = np.arange(1, 7) * 0.5
+    horizons = np.array([1.0, 2.0, 3.0])
     if any("planning" in report.get(n, {}) for n in headlines):
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-        for name in headlines:
+        for name, (l2_key, col_key) in headlines.items():
             plan = report.get(name, {}).get("planning")
-            if not plan or "_per_step" not in plan:
+            if not plan:
                 continue
-            axes[0].plot(steps, plan["_per_step"]["l2"], marker="o", label=name)
-            axes[1].plot(steps, 100 * np.asarray(plan["_per_step"]["collision"]), marker="o", label=name)
-        axes[0].set(xlabel="horizon (s)", ylabel="L2 at step (m)", title="Planning L2 per horizon")
-        axes[1].set(xlabel="horizon (s)", ylabel="collision at step (%)", title="Collision rate per horizon")
+            axes[0].plot(horizons, [plan[f"{l2_key}_{h}"] for h in HORIZONS[:3]], marker="o", label=f"{name} ({l2_key})")
+            axes[1].plot(horizons, [100 * plan[f"{col_key}_{h}"] for h in HORIZONS[:3]], marker="o",
+                         label=f"{name} ({col_key})")
+        axes[0].set(xlabel="horizon T (s)", ylabel="L2 (m)", title="Planning L2 by horizon")
+        axes[1].set(xlabel="horizon T (s)", ylabel="collision (%)", title="Collision rate by horizon")
         for ax in axes:
             ax.grid(alpha=0.3)
-            ax.legend()
+            ax.legend(fontsize=7)
         save(fig, "planning_per_horizon.png")
     for name in headlines:
         sec = report.get(name, {})

@@ -305,14 +305,34 @@ def resample_polyline(points: np.ndarray, n: int = VAD_NUM_POINTS) -> np.ndarray
     polyline (first == last vertex) repeats its first point at the end. A polyline of zero length gives ``n``
     copies of its first point.
     """
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    if len(pts) == 0:
+    return resample_polylines([points], n)[0]
+
+
+def resample_polylines(polylines, n: int = VAD_NUM_POINTS) -> np.ndarray:
+    """:func:`resample_polyline` for many polylines at once: (L, n, 2)."""
+    if len(polylines) == 0:
+        return np.zeros((0, n, 2))
+    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polylines]
+    if any(len(a) == 0 for a in arrays):
         raise ValueError("resample_polyline: empty polyline")
-    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    keep = np.concatenate([[True], steps > 0.0])
-    pts = pts[keep]
-    cumulative = np.concatenate([[0.0], np.cumsum(steps[steps > 0.0])])
-    if cumulative[-1] == 0.0:
-        return np.repeat(pts[:1], n, axis=0)
-    distances = np.linspace(0.0, cumulative[-1], n)
-    return np.stack([np.interp(distances, cumulative, pts[:, 0]), np.interp(distances, cumulative, pts[:, 1])], axis=1)
+    counts = np.array([len(a) for a in arrays])
+    pts = np.concatenate(arrays)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    seg[starts[1:] - 1] = 0.0                       # no segment joins two polylines
+    poly_of_seg = np.repeat(np.arange(len(arrays)), counts)[:-1]
+    lengths = np.bincount(poly_of_seg, weights=seg, minlength=len(arrays))
+    # One increasing arc-length axis for all polylines, each shifted past the previous one.
+    base = np.concatenate([[0.0], np.cumsum(lengths + 1.0)[:-1]])
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    axis = cum - cum[starts][np.repeat(np.arange(len(arrays)), counts)] + np.repeat(base, counts)
+    targets = base[:, None] + np.linspace(0.0, 1.0, n)[None, :] * lengths[:, None]       # (L, n)
+    idx = np.searchsorted(axis, targets, side="right") - 1
+    lo = starts[:, None]
+    hi = (starts + counts - 2)[:, None]
+    idx = np.clip(idx, lo, np.maximum(hi, lo))
+    nxt = np.minimum(idx + 1, (starts + counts - 1)[:, None])
+    span = axis[nxt] - axis[idx]
+    frac = np.where(span > 0.0, (targets - axis[idx]) / np.where(span > 0.0, span, 1.0), 0.0)
+    out = pts[idx] + (pts[nxt] - pts[idx]) * np.clip(frac, 0.0, 1.0)[..., None]
+    return out

@@ -1,0 +1,626 @@
+"""Vectorised-map average precision with the Chamfer distance (VAD = GenAD = MapTR logic; ``metrics.md`` §4).
+
+**Patch.** The shards' GT map is clipped to a generous ego-frame patch; each sample is cut here to the protocol's
+exact patch, ``patch_size_m`` = 60 m along the ego's forward axis × 30 m across, centred on the LiDAR origin:
+
+* ``frame == "lidar"`` (VAD/GenAD output): x (right) ∈ [−15, 15], y (forward) ∈ [−30, 30] of the LIDAR_TOP
+  frame — VAD's patch;
+* ``frame == "ego"``: the same physical rectangle aligned with the ego axes, x ∈ [l_x − 30, l_x + 30],
+  y ∈ [l_y − 15, l_y + 15] with (l_x, l_y) the LiDAR origin in the ego frame (the two differ by the ≈0.1° yaw
+  between the LiDAR and ego axes).
+
+The GT polylines (transformed into the evaluation frame) are cut the way the shards built them
+(``genad_data.convert.vector_map``): dividers are clipped to the patch (each line part is an element);
+boundaries to the patch shrunk by ``ring_margin_m`` (0.2 m; parts of a ring line-merged), so a boundary cut by
+the patch ends 0.2 m inside it; pedestrian crossings are cut as *areas*: the crossing area (the shards' rings:
+exteriors minus holes) is intersected with the patch and its rings are the elements, so a cut crossing
+stays a closed ring along the patch edge, as VAD's. Elements entirely inside their clip box are kept unchanged,
+elements entirely outside dropped without geometry work; line parts of zero length are dropped.
+
+**Scoring** (per sample and class, then per class over the dataset):
+
+1. predictions: the ``top_k`` (50) highest-scoring elements of the sample (all classes together, no score
+   threshold), those with fewer than ``min_points`` points dropped; every GT polyline, and every prediction when
+   ``same_sample_num``, resampled to ``num_points`` (100) points at equal arc length
+   (``genad_data.convert.vector_map.resample_polylines``);
+2. Chamfer distance CD(P, G) = ½ (mean_p min_g ‖p − g‖ + mean_g min_p ‖p − g‖) of the (resampled) point sets,
+   computed only if the two polylines' buffers (``buffer_radius_m`` = 2 m, flat caps, mitre joins) intersect;
+   otherwise CD = ``no_overlap_cd`` (100);
+3. predictions in descending score: each takes the GT of smallest CD among *all* GTs of its class in the sample
+   (lowest index on ties; no fall-back to the next best); TP if that CD ≤ threshold and that GT is not covered
+   yet (it becomes covered), else FP; without GT, all FP;
+4. per class and threshold: all predictions sorted by descending score (stable sort: ties keep sample order;
+   VAD's ``argsort`` is unstable), cumulative TP/FP, recall = TP / num_GT, precision = TP / (TP + FP), and the
+   VOC-2010 "area" AP (precision envelope integrated over the recall steps); AP = 0 for a class without GT or
+   without predictions;
+5. ``ap.<class>.<thr>``, ``ap.<class>.mean`` (mean over the thresholds), ``map.<thr>`` (mean over the 3 classes)
+   and ``map.mean`` = mean over the classes of ``ap.<class>.mean`` (the reported mAP; classes without GT count
+   as 0, Q11).
+
+**Speed.** A sample's TP/FP only depend on which pairs have CD ≤ the largest threshold (1.5 m) and on the exact
+CD of those pairs: a prediction whose best pair is above it is an FP at every threshold whichever GT it picks.
+So instead of VAD's all-pairs matrix the evaluator computes, over batches of samples at once: a bounding-box
+gap (CD ≥ gap), an exact lower bound of CD from every 9th resampled point, the exact CD for the pairs left, and
+the buffer gate only for the pairs with CD ≤ 1.5 m — by a sufficient test (an interior vertex of one polyline,
+which lies in its own buffer, lies inside the 2 m offset rectangle of a segment of the other, which lies in the
+other's buffer; 5 cm margin at the sides and the flat caps) and, where that test does not decide, by shapely's
+buffers. ``chamfer_matrix(..., cutoff=None)`` is the plain all-pairs matrix (VAD's), the reference the tests
+compare with. ``workers > 1`` scores batches of samples in forked processes. Measured on a 2-core VM with 25 GT
+and 50 predicted elements per sample: ≈ 7 ms per sample serially (a third of it in ``resample_polyline``).
+
+Presets: ``VAD`` (= ``GENAD`` = MapTR's logic). ``STRICT`` is the same object: the documented artefacts (Q11:
+flat-cap gating of collinear pieces, zero-length predictions never matching, argmax-only matching as in VOC)
+only decide pairs that are far from a TP at these thresholds or are the standard detection-AP rules, so a
+different protocol would cost comparability for nothing. The settings are hashable: a caller scoring several
+protocols can evaluate each distinct ``MapSettings`` once.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import multiprocessing
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import shapely
+
+from genad_data.classes import MAP_CLASSES
+from genad_data.convert.vector_map import BOUNDARY, DIVIDER, PED_CROSSING, RING_MARGIN_M, resample_polylines
+from genad_eval.frames import eval_from_ego, points_to
+from genad_eval.ground_truth import SampleGT
+from genad_eval.predictions import MapPredictions
+
+#: Every how many resampled points the Chamfer lower bound takes one.
+_COARSE_STEP = 9
+#: Margin (m) of the sufficient buffer test: GEOS's buffer simplifies its input by 1 % of the radius.
+_GATE_MARGIN_M = 0.05
+#: Shortest polyline (m) the sufficient buffer test is used for (shorter ones go to shapely).
+_GATE_MIN_LENGTH_M = 0.1
+#: Pairs per chunk of the exact Chamfer blocks (small blocks stay in cache).
+_PAIR_CHUNK = 32
+#: Pairs per chunk of the lower bound.
+_BOUND_CHUNK = 4096
+#: Samples scored together.
+_SAMPLE_BATCH = 128
+
+
+@dataclass(frozen=True)
+class MapSettings:
+    """One map-AP protocol (see the module docstring)."""
+
+    thresholds: tuple[float, ...] = (0.5, 1.0, 1.5)   # Chamfer thresholds (m)
+    num_points: int = 100                 # resampled points per GT polyline (and prediction, if same_sample_num)
+    same_sample_num: bool = True          # resample the predictions too (VAD's eval_use_same_gt_sample_num_flag)
+    top_k: int | None = 50                # predictions kept per sample (by score, all classes); None keeps all
+    min_points: int = 2                   # predictions with fewer points are dropped
+    buffer_radius_m: float = 2.0          # buffer gate: flat caps, mitre joins
+    no_overlap_cd: float = 100.0          # CD of a pair whose buffers do not intersect
+    patch_size_m: tuple[float, float] = (60.0, 30.0)   # (along the ego's forward axis, across), at the LiDAR origin
+    ring_margin_m: float = RING_MARGIN_M  # boundaries are cut this far inside the patch
+
+
+VAD = MapSettings()
+#: GenAD's map evaluation is VAD's (and MapTR's) unchanged.
+GENAD = VAD
+#: Ours: VAD's rules (module docstring). The same object, so equal settings can share one evaluation.
+STRICT = VAD
+PRESETS: dict[str, MapSettings] = {"vad": VAD, "genad": GENAD, "strict": STRICT}
+
+
+@dataclass(frozen=True)
+class PRCurve:
+    """The precision-recall curve of one class at one threshold (predictions by descending score)."""
+
+    score: np.ndarray        # (n,) descending
+    recall: np.ndarray       # (n,)
+    precision: np.ndarray    # (n,)
+    num_gt: int
+    ap: float
+
+
+@dataclass(frozen=True)
+class MapEvaluation:
+    """``metrics`` as ``evaluate_map`` returns them, the PR curves ``curves[class][threshold]``, and the counts."""
+
+    metrics: dict[str, float]
+    curves: dict[str, dict[float, PRCurve]]
+    num_gt: dict[str, int]
+    num_pred: dict[str, int]
+
+
+# ------------------------------------------------------------------------------------------------ ground truth
+
+def patch_bounds(gt: SampleGT, frame: str, settings: MapSettings = VAD) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) of the protocol's patch in the evaluation frame (see the module docstring)."""
+    length, width = settings.patch_size_m
+    if frame == "lidar":
+        return -width / 2, -length / 2, width / 2, length / 2
+    if frame == "ego":
+        lx, ly = (float(v) for v in np.asarray(gt.lidar2ego)[:2, 3])
+        return lx - length / 2, ly - width / 2, lx + length / 2, ly + width / 2
+    raise ValueError(f"unknown frame {frame!r}")
+
+
+def _to_lines(lines: list[np.ndarray]) -> np.ndarray:
+    """An array of shapely LineStrings from polylines of any lengths."""
+    return shapely.linestrings(np.concatenate(lines), indices=np.repeat(np.arange(len(lines)), [len(x) for x in lines]))
+
+
+def _line_parts(geometries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The LineString parts of positive length of each geometry (multi-parts and collections flattened; points
+    etc. left out) and the index of the geometry each part comes from (sorted, parts in order)."""
+    parts, owner = shapely.get_parts(geometries, return_index=True)
+    while True:
+        kind = shapely.get_type_id(parts)
+        nested = (kind == shapely.GeometryType.MULTILINESTRING) | (kind == shapely.GeometryType.GEOMETRYCOLLECTION)
+        if not nested.any():
+            break
+        sub, index = shapely.get_parts(parts[nested], return_index=True)
+        parts = np.concatenate([parts[~nested], sub])
+        owner = np.concatenate([owner[~nested], owner[nested][index]])
+        order = np.argsort(owner, kind="stable")
+        parts, owner = parts[order], owner[order]
+    keep = (shapely.get_type_id(parts) == shapely.GeometryType.LINESTRING) & (shapely.length(parts) > 0)
+    return parts[keep], owner[keep]
+
+
+def _clip_lines(lines: list[np.ndarray], bounds: tuple[float, float, float, float],
+                merge: bool) -> list[list[np.ndarray]]:
+    """For each polyline, its line parts inside the rectangle (line-merged per polyline when ``merge``, as the
+    shards merge the parts of a ring)."""
+    if not lines:
+        return []
+    parts, owner = _line_parts(shapely.intersection(_to_lines(lines), shapely.box(*bounds)))
+    if merge:
+        several = np.bincount(owner, minlength=len(lines))[owner] > 1
+        if several.any():
+            owners = np.unique(owner[several])
+            merged = shapely.line_merge(shapely.multilinestrings(parts[several],
+                                                                 indices=np.searchsorted(owners, owner[several])))
+            merged_parts, merged_owner = _line_parts(merged)
+            parts = np.concatenate([parts[~several], merged_parts])
+            owner = np.concatenate([owner[~several], owners[merged_owner]])
+            order = np.argsort(owner, kind="stable")
+            parts, owner = parts[order], owner[order]
+    out: list[list[np.ndarray]] = [[] for _ in lines]
+    if len(parts):
+        coords, index = shapely.get_coordinates(parts, return_index=True)
+        splits = np.flatnonzero(np.diff(index)) + 1
+        for o, c in zip(owner, np.split(coords, splits)):
+            out[o].append(c)
+    return out
+
+
+def _clip_crossings(rings: list[np.ndarray], bounds: tuple[float, float, float, float]) -> list[np.ndarray]:
+    """The rings of the crossing area inside the rectangle. The area is the symmetric difference of the rings'
+    polygons: exteriors minus holes (an island in a hole included), whatever their orientation."""
+    rings = [r for r in rings if len(r) >= 4]
+    if not rings:
+        return []
+    polygons = shapely.polygons(shapely.linearrings(np.concatenate(rings),
+                                                    indices=np.repeat(np.arange(len(rings)), [len(r) for r in rings])))
+    area = functools.reduce(shapely.symmetric_difference, shapely.make_valid(polygons))
+    area = shapely.intersection(area, shapely.box(*bounds))
+    out = []
+    for polygon in shapely.get_parts(area):
+        if polygon.geom_type != "Polygon" or polygon.is_empty:
+            continue
+        for ring in [polygon.exterior, *polygon.interiors]:
+            if ring.length > 0:
+                out.append(shapely.get_coordinates(ring))
+    return out
+
+
+def clip_gt_map(gt: SampleGT, frame: str, settings: MapSettings = VAD) -> list[tuple[int, np.ndarray]]:
+    """(class id, raw polyline (P, 2)) of every GT map element of the sample in ``frame``, cut to the protocol's
+    patch (module docstring), dividers first, then crossings, then boundaries."""
+    classes = np.asarray(gt.map_class, dtype=np.int64).reshape(-1)
+    points = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in gt.map_points]
+    keep = [i for i, p in enumerate(points) if len(p) >= 2]
+    if not keep:
+        return []
+    classes = classes[keep]
+    lengths = np.array([len(points[i]) for i in keep])
+    flat = points_to(eval_from_ego(gt, frame), np.concatenate([points[i] for i in keep]))
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    lines = np.split(flat, starts[1:])
+    lo, hi = np.minimum.reduceat(flat, starts, axis=0), np.maximum.reduceat(flat, starts, axis=0)
+
+    x0, y0, x1, y1 = patch_bounds(gt, frame, settings)
+    m = settings.ring_margin_m
+    bounds = {DIVIDER: (x0, y0, x1, y1), PED_CROSSING: (x0, y0, x1, y1), BOUNDARY: (x0 + m, y0 + m, x1 - m, y1 - m)}
+    table = np.array([bounds[c] for c in range(len(MAP_CLASSES))])
+    known = (classes >= 0) & (classes < len(MAP_CLASSES))
+    box = np.where(known[:, None], table[np.clip(classes, 0, len(MAP_CLASSES) - 1)], [np.inf, np.inf, -np.inf, -np.inf])
+    box_lo, box_hi = box[:, :2], box[:, 2:]
+    inside = np.all(lo >= box_lo, axis=1) & np.all(hi <= box_hi, axis=1)
+    outside = np.any(hi < box_lo, axis=1) | np.any(lo > box_hi, axis=1) | np.all(lo == hi, axis=1)   # or length 0
+    cut = ~inside & ~outside
+
+    out: dict[int, list[np.ndarray]] = {DIVIDER: [], PED_CROSSING: [], BOUNDARY: []}
+    for cls in (DIVIDER, BOUNDARY):
+        to_cut = np.flatnonzero((classes == cls) & cut)
+        pieces = dict(zip(to_cut, _clip_lines([lines[i] for i in to_cut], bounds[cls], merge=cls == BOUNDARY)))
+        for i in np.flatnonzero((classes == cls) & ~outside):     # in the shards' order
+            out[cls] += pieces[i] if cut[i] else [lines[i]]
+    crossing = np.flatnonzero(classes == PED_CROSSING)
+    if cut[crossing].any():
+        closed = np.array([np.array_equal(lines[i][0], lines[i][-1]) for i in crossing])
+        out[PED_CROSSING] = _clip_crossings([lines[i] for i in crossing[closed]], bounds[PED_CROSSING])
+        # an open crossing polyline (none in the shards) is cut like the shards cut rings: patch grown by the margin
+        open_lines = [lines[i] for i in crossing[~closed] if not outside[i]]
+        out[PED_CROSSING] += [c for parts in _clip_lines(open_lines, (x0 - m, y0 - m, x1 + m, y1 + m), merge=True)
+                              for c in parts]
+    else:
+        out[PED_CROSSING] = [lines[i] for i in crossing if inside[i]]
+    return [(cls, line) for cls in (DIVIDER, PED_CROSSING, BOUNDARY) for line in out[cls]]
+
+
+# ------------------------------------------------------------------------------------------------ Chamfer
+
+def chamfer_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """½ (mean over a of the distance to the nearest point of b + the same from b to a); point sets (N, 2)."""
+    d = np.linalg.norm(np.asarray(a, float)[:, None, :] - np.asarray(b, float)[None, :, :], axis=2)
+    return float(0.5 * (d.min(axis=1).mean() + d.min(axis=0).mean()))
+
+
+def _buffers(lines: np.ndarray, radius: float) -> np.ndarray:
+    return shapely.buffer(shapely.linestrings(lines), radius, cap_style="flat", join_style="mitre")
+
+
+def buffers_intersect(a: np.ndarray, b: np.ndarray, radius: float = 2.0) -> bool:
+    """Whether the buffers (flat caps, mitre joins) of two polylines intersect (VAD's gate)."""
+    ba, bb = _buffers(np.asarray(a, float)[None], radius)[0], _buffers(np.asarray(b, float)[None], radius)[0]
+    return bool(shapely.intersects(ba, bb))
+
+
+def _pair_chamfer(p: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact CD of pairs (k, N, 2) × (k, M, 2) and the squared distances (k, N, M)."""
+    d2 = p[:, :, None, 0] - g[:, None, :, 0]
+    d2 *= d2
+    dy = p[:, :, None, 1] - g[:, None, :, 1]
+    dy *= dy
+    d2 += dy
+    return 0.5 * (np.sqrt(d2.min(axis=2)).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1)), d2
+
+
+def _vertices_in_rects(v: np.ndarray, line: np.ndarray, nearest: np.ndarray, radius: float) -> np.ndarray:
+    """(k,) whether some vertex v (k, V, 2) lies in the offset rectangle (half-width ``radius``) of one of the two
+    segments of ``line`` (k, L, 2) at its nearest vertex ``nearest`` (k, V), with a margin at the sides and the
+    flat caps."""
+    k, n_v = nearest.shape
+    if n_v == 0:
+        return np.zeros(k, dtype=bool)
+    hit = np.zeros((k, n_v), dtype=bool)
+    rows = np.arange(k)[:, None]
+    for offset in (-1, 0):
+        s = np.clip(nearest + offset, 0, line.shape[1] - 2)
+        a, b = line[rows, s], line[rows, s + 1]
+        seg, rel = b - a, v - a
+        length = np.hypot(seg[..., 0], seg[..., 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            along = (rel[..., 0] * seg[..., 0] + rel[..., 1] * seg[..., 1]) / length
+            across = np.abs(seg[..., 0] * rel[..., 1] - seg[..., 1] * rel[..., 0]) / length
+        # the flat caps at the two ends need the margin; at an interior vertex the next rectangle or the join
+        # continues the buffer
+        start = np.where(s == 0, _GATE_MARGIN_M, 0.0)
+        end = np.where(s == line.shape[1] - 2, _GATE_MARGIN_M, 0.0)
+        hit |= ((length > 0) & (along >= start) & (along <= length - end) & (across <= radius - _GATE_MARGIN_M))
+    return hit.any(axis=1)
+
+
+def _gate(p: np.ndarray, g: np.ndarray, near_g: np.ndarray, near_p: np.ndarray, usable: np.ndarray,
+          radius: float) -> np.ndarray:
+    """(k,) VAD's buffer gate of pairs (k, N, 2) × (k, M, 2): the sufficient test where ``usable`` (both polylines
+    long enough), shapely's buffers where it does not decide."""
+    ok = np.zeros(len(p), dtype=bool)
+    for step in (8, 1):                      # a sparse pass over the vertices decides most pairs
+        for v, line, near in ((g, p, near_p), (p, g, near_g)):
+            u = np.flatnonzero(usable & ~ok)
+            if len(u):
+                ok[u] = _vertices_in_rects(v[u][:, 1:-1:step], line[u], near[u][:, 1:-1:step], radius)
+    rest = np.flatnonzero(~ok)
+    if len(rest):
+        ok[rest] = shapely.intersects(_buffers(p[rest], radius), _buffers(g[rest], radius))
+    return ok
+
+
+class _Coarse:
+    """Every ``_COARSE_STEP``-th point of polylines (n, N, 2) and how far each point is from its coarse point."""
+
+    def __init__(self, lines: np.ndarray):
+        n_points = lines.shape[1]
+        count = max(2, math.ceil((n_points - 1) / _COARSE_STEP) + 1)
+        idx = np.unique(np.round(np.linspace(0, n_points - 1, count)).astype(int))
+        self.of_point = np.abs(np.arange(n_points)[:, None] - idx[None, :]).argmin(axis=1)   # (N,) coarse slot
+        self.slot_size = np.bincount(self.of_point, minlength=len(idx)) / n_points           # (C,) share
+        self.points = lines[:, idx]                                                           # (n, C, 2)
+        self.offset = np.linalg.norm(lines - lines[:, idx[self.of_point]], axis=2)            # (n, N)
+        starts = np.searchsorted(self.of_point, np.arange(len(idx)))                          # of_point is sorted
+        self.slot_offset = np.maximum.reduceat(self.offset, starts, axis=1)                   # (n, C) max per slot
+        self.max_offset = self.offset.max(axis=1)                                             # (n,)
+
+
+def _chamfer_lower_bound(cp: _Coarse, cg: _Coarse, a: np.ndarray, b: np.ndarray, cutoff: float) -> np.ndarray:
+    """A lower bound of CD for pairs (a[i], b[i]), exact where it is ≤ cutoff: for every point p,
+    d(p, G) ≥ d(p's coarse point, G's coarse points) − (largest distance of a G point from its coarse point)
+    − (distance of p from its coarse point). A first pass takes the largest distance within p's slot instead."""
+    pc, gc = cp.points[a], cg.points[b]
+    d = pc[:, :, None, 0] - gc[:, None, :, 0]
+    d *= d
+    dy = pc[:, :, None, 1] - gc[:, None, :, 1]
+    dy *= dy
+    d += dy
+    np.sqrt(d, out=d)                                                                      # (k, Cp, Cg)
+    dp, dg = d.min(axis=2), d.min(axis=1)                                                  # (k, Cp), (k, Cg)
+    ep, eg = cp.max_offset[a][:, None], cg.max_offset[b][:, None]
+    bound = 0.5 * ((np.maximum(dp - eg - cp.slot_offset[a], 0.0) * cp.slot_size).sum(axis=1)
+                   + (np.maximum(dg - ep - cg.slot_offset[b], 0.0) * cg.slot_size).sum(axis=1))
+    fine = np.flatnonzero(bound <= cutoff)
+    if len(fine):
+        af, bf = a[fine], b[fine]
+        to_g = np.maximum(dp[fine][:, cp.of_point] - eg[fine] - cp.offset[af], 0.0).mean(axis=1)
+        to_p = np.maximum(dg[fine][:, cg.of_point] - ep[fine] - cg.offset[bf], 0.0).mean(axis=1)
+        bound[fine] = 0.5 * (to_g + to_p)
+    return bound
+
+
+def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray, cutoff: float,
+                 radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Of the candidate pairs (a, b) of polylines pred (n, N, 2), gt (m, M, 2): those with CD ≤ cutoff whose
+    buffers intersect, and their exact CD."""
+    empty = (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
+    if len(a) == 0:
+        return empty
+    lo_p, hi_p, lo_g, hi_g = pred.min(axis=1), pred.max(axis=1), gt.min(axis=1), gt.max(axis=1)
+    gap = np.hypot(*np.maximum(np.maximum(lo_p[a] - hi_g[b], lo_g[b] - hi_p[a]), 0.0).T)
+    keep = gap <= cutoff
+    a, b = a[keep], b[keep]
+    if len(a) == 0:
+        return empty
+    coarse_p, coarse_g = _Coarse(pred), _Coarse(gt)
+    keep = np.concatenate([_chamfer_lower_bound(coarse_p, coarse_g, a[s:s + _BOUND_CHUNK], b[s:s + _BOUND_CHUNK],
+                                                cutoff) <= cutoff for s in range(0, len(a), _BOUND_CHUNK)])
+    a, b = a[keep], b[keep]
+    long_p = np.linalg.norm(np.diff(pred, axis=1), axis=2).sum(axis=1) >= _GATE_MIN_LENGTH_M
+    long_g = np.linalg.norm(np.diff(gt, axis=1), axis=2).sum(axis=1) >= _GATE_MIN_LENGTH_M
+    out_a, out_b, out_cd = [], [], []
+    for s in range(0, len(a), _PAIR_CHUNK):
+        ca, cb = a[s:s + _PAIR_CHUNK], b[s:s + _PAIR_CHUNK]
+        p, g = pred[ca], gt[cb]
+        cd, d2 = _pair_chamfer(p, g)
+        close = np.flatnonzero(cd <= cutoff)
+        if len(close) == 0:
+            continue
+        d2 = d2[close]
+        gated = _gate(p[close], g[close], d2.argmin(axis=2), d2.argmin(axis=1),
+                      long_p[ca[close]] & long_g[cb[close]], radius)
+        close = close[gated]
+        out_a.append(ca[close])
+        out_b.append(cb[close])
+        out_cd.append(cd[close])
+    if not out_a:
+        return empty
+    return np.concatenate(out_a), np.concatenate(out_b), np.concatenate(out_cd)
+
+
+def chamfer_matrix(pred: Sequence[np.ndarray], gt: Sequence[np.ndarray], settings: MapSettings = VAD,
+                   cutoff: float | None = None) -> np.ndarray:
+    """(P, G) Chamfer distances of (already resampled) polylines with the buffer gate.
+
+    ``cutoff=None``: VAD's matrix — the exact CD of every pair whose buffers intersect, ``no_overlap_cd``
+    elsewhere. With a cutoff: the exact CD where it is ≤ cutoff and the buffers intersect, ``inf`` elsewhere (the
+    fast path the evaluation uses, cutoff = the largest threshold).
+    """
+    n, m = len(pred), len(gt)
+    radius = settings.buffer_radius_m
+    if cutoff is None:
+        out = np.full((n, m), settings.no_overlap_cd)
+        if n == 0 or m == 0:
+            return out
+        pb = _buffers(np.stack(pred), radius) if len({len(x) for x in pred}) == 1 else \
+            np.array([_buffers(np.asarray(x, float)[None], radius)[0] for x in pred])
+        gb = _buffers(np.stack(gt), radius) if len({len(x) for x in gt}) == 1 else \
+            np.array([_buffers(np.asarray(x, float)[None], radius)[0] for x in gt])
+        ip, ig = shapely.STRtree(gb).query(pb, predicate="intersects")
+        for i, j in zip(ip, ig):
+            out[i, j] = chamfer_distance(pred[i], gt[j])
+        return out
+    out = np.full((n, m), np.inf)
+    if n == 0 or m == 0:
+        return out
+    gt_lines = np.stack([np.asarray(x, dtype=np.float64) for x in gt])
+    for count in sorted({len(x) for x in pred}):
+        rows = np.flatnonzero([len(x) == count for x in pred])
+        lines = np.stack([np.asarray(pred[r], dtype=np.float64) for r in rows])
+        a, b = np.repeat(np.arange(len(rows)), m), np.tile(np.arange(m), len(rows))
+        ia, ib, cd = _close_pairs(lines, gt_lines, a, b, cutoff, radius)
+        out[rows[ia], ib] = cd
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ scoring
+
+@dataclass
+class _ClassBatch:
+    """Polylines of one class over a batch of samples (sorted by sample; predictions in descending score)."""
+
+    pred: list[np.ndarray]
+    pred_sample: list[int]
+    pred_score: list[float]
+    gt: list[np.ndarray]
+    gt_sample: list[int]
+
+
+def _same_sample_pairs(p_sample: np.ndarray, g_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every (prediction, GT) index pair of the same sample (both index arrays sorted by sample)."""
+    if len(p_sample) == 0 or len(g_sample) == 0:
+        return np.empty(0, np.int64), np.empty(0, np.int64)
+    samples = np.union1d(p_sample, g_sample)
+    p_start = np.searchsorted(p_sample, samples)
+    p_count = np.searchsorted(p_sample, samples, side="right") - p_start
+    g_start = np.searchsorted(g_sample, samples)
+    g_count = np.searchsorted(g_sample, samples, side="right") - g_start
+    n_pairs = p_count * g_count
+    total = int(n_pairs.sum())
+    group = np.repeat(np.arange(len(samples)), n_pairs)
+    offset = np.arange(total) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+    return p_start[group] + offset // g_count[group], g_start[group] + offset % g_count[group]
+
+
+def _batch_tp(batch: _ClassBatch, settings: MapSettings) -> np.ndarray:
+    """(thresholds, predictions) TP flags of one class over a batch (rule 3 of the module docstring)."""
+    n_pred = len(batch.pred)
+    thresholds = np.asarray(settings.thresholds, dtype=np.float64)
+    tp = np.zeros((len(thresholds), n_pred), dtype=bool)
+    if n_pred == 0 or not batch.gt:
+        return tp
+    p_sample, g_sample = np.asarray(batch.pred_sample), np.asarray(batch.gt_sample)
+    gt = np.stack(batch.gt)
+    a_all, b_all = _same_sample_pairs(p_sample, g_sample)
+    found_a, found_b, found_cd = [], [], []
+    for count in sorted({len(x) for x in batch.pred}):
+        rows = np.flatnonzero(np.array([len(x) == count for x in batch.pred]))
+        pred = np.stack([batch.pred[r] for r in rows])
+        local = np.full(n_pred, -1)
+        local[rows] = np.arange(len(rows))
+        sel = local[a_all] >= 0
+        ia, ib, cd = _close_pairs(pred, gt, local[a_all[sel]], b_all[sel], float(thresholds.max()),
+                                  settings.buffer_radius_m)
+        found_a.append(rows[ia])
+        found_b.append(ib)
+        found_cd.append(cd)
+    a, b, cd = np.concatenate(found_a), np.concatenate(found_b), np.concatenate(found_cd)
+    if len(a) == 0:
+        return tp
+    # each prediction's best GT: smallest CD, then lowest GT index (argmin's tie rule)
+    order = np.lexsort((b, cd, a))
+    a, b, cd = a[order], b[order], cd[order]
+    first = np.concatenate([[True], a[1:] != a[:-1]])
+    a, b, cd = a[first], b[first], cd[first]
+    # predictions are in per-sample descending score order, so "first qualifying prediction per GT" is the
+    # one with the lowest index
+    for t, thr in enumerate(thresholds):
+        q = cd <= thr
+        _, first_of_gt = np.unique(b[q], return_index=True)
+        tp[t, a[q][first_of_gt]] = True
+    return tp
+
+
+def _sample_predictions(pred: MapPredictions | None, settings: MapSettings) -> list[tuple[int, float, np.ndarray]]:
+    """(class, score, polyline) of the scored predictions of a sample, in descending score (rule 1)."""
+    if pred is None or len(pred.score) == 0:
+        return []
+    score = np.asarray(pred.score, dtype=np.float64)
+    order = np.argsort(-score, kind="stable")
+    if settings.top_k is not None:
+        order = order[:settings.top_k]
+    kept = [i for i in order if len(np.asarray(pred.points[i]).reshape(-1, 2)) >= settings.min_points]
+    lines = [np.asarray(pred.points[i], dtype=np.float64).reshape(-1, 2) for i in kept]
+    if settings.same_sample_num and lines:
+        lines = list(resample_polylines(lines, settings.num_points))
+    return [(int(pred.label[i]), float(score[i]), pts) for i, pts in zip(kept, lines)]
+
+
+def _voc_area_ap(recall: np.ndarray, precision: np.ndarray) -> float:
+    """VOC-2010 area AP: the precision envelope integrated over the recall steps (recall padded with 0 and 1)."""
+    mrec = np.concatenate([[0.0], recall, [1.0]])
+    mpre = np.concatenate([[0.0], precision, [0.0]])
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+    steps = np.flatnonzero(mrec[1:] != mrec[:-1])
+    return float(np.sum((mrec[steps + 1] - mrec[steps]) * mpre[steps + 1]))
+
+
+def _curve(score: np.ndarray, tp: np.ndarray, num_gt: int) -> PRCurve:
+    order = np.argsort(-score, kind="stable")
+    tp_sorted = tp[order].astype(np.float64)
+    ctp = np.cumsum(tp_sorted)
+    cfp = np.cumsum(1.0 - tp_sorted)
+    eps = np.finfo(np.float64).eps
+    recall = ctp / max(num_gt, eps)
+    precision = ctp / np.maximum(ctp + cfp, eps)
+    ap = _voc_area_ap(recall, precision) if num_gt > 0 and len(score) else 0.0
+    return PRCurve(score=score[order], recall=recall, precision=precision, num_gt=num_gt, ap=ap)
+
+
+def _key(threshold: float) -> str:
+    """Metric-name form of a threshold: 0.5 → "0.5", 1.0 → "1.0"."""
+    text = f"{threshold:.1f}"
+    return text if float(text) == threshold else f"{threshold:g}"
+
+
+def _score_samples(pairs: Sequence[tuple[SampleGT, MapPredictions | None]], frame: str,
+                   settings: MapSettings) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """Per class: (scores (n,), TP flags (thresholds, n), number of GT) of a batch of samples."""
+    n_cls = len(MAP_CLASSES)
+    batches = [_ClassBatch([], [], [], [], []) for _ in range(n_cls)]
+    for s, (gt, pred) in enumerate(pairs):
+        clipped = clip_gt_map(gt, frame, settings)
+        resampled = resample_polylines([line for _, line in clipped], settings.num_points) if clipped else []
+        for (cls, _), line in zip(clipped, resampled):
+            batches[cls].gt.append(line)
+            batches[cls].gt_sample.append(s)
+        for cls, score, line in _sample_predictions(pred, settings):
+            if 0 <= cls < n_cls:
+                batches[cls].pred.append(line)
+                batches[cls].pred_sample.append(s)
+                batches[cls].pred_score.append(score)
+    return [(np.asarray(b.pred_score, dtype=np.float64), _batch_tp(b, settings), len(b.gt)) for b in batches]
+
+
+#: (pairs, frame, settings) of the evaluation in progress, read by forked workers (copy-on-write, no pickling).
+_FORKED: tuple | None = None
+
+
+def _score_forked(span: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    pairs, frame, settings = _FORKED
+    return _score_samples(pairs[span[0]:span[1]], frame, settings)
+
+
+def evaluate_map_detailed(pairs: Sequence[tuple[SampleGT, MapPredictions | None]], frame: str,
+                          settings: MapSettings = VAD, workers: int = 1) -> MapEvaluation:
+    """The map metrics with the PR curves and counts (module docstring).
+
+    ``workers > 1`` scores batches of samples in that many forked processes (where the platform forks; the
+    result is identical to the serial one).
+    """
+    global _FORKED
+    pairs = list(pairs)
+    spans = [(s, min(s + _SAMPLE_BATCH, len(pairs))) for s in range(0, len(pairs), _SAMPLE_BATCH)]
+    if workers > 1 and len(spans) > 1 and "fork" in multiprocessing.get_all_start_methods():
+        _FORKED = (pairs, frame, settings)
+        try:
+            with multiprocessing.get_context("fork").Pool(min(workers, len(spans))) as pool:
+                results = pool.map(_score_forked, spans)
+        finally:
+            _FORKED = None
+    else:
+        results = [_score_samples(pairs[s:e], frame, settings) for s, e in spans]
+    n_cls = len(MAP_CLASSES)
+    scores = [[r[c][0] for r in results] for c in range(n_cls)]
+    tps = [[r[c][1] for r in results] for c in range(n_cls)]
+    num_gt = [sum(r[c][2] for r in results) for c in range(n_cls)]
+
+    n_thr = len(settings.thresholds)
+    curves: dict[str, dict[float, PRCurve]] = {}
+    metrics: dict[str, float] = {}
+    for cls, name in enumerate(MAP_CLASSES):
+        score = np.concatenate(scores[cls]) if scores[cls] else np.empty(0)
+        tp = np.concatenate(tps[cls], axis=1) if tps[cls] else np.zeros((n_thr, 0), dtype=bool)
+        curves[name] = {thr: _curve(score, tp[t], num_gt[cls]) for t, thr in enumerate(settings.thresholds)}
+        for thr in settings.thresholds:
+            metrics[f"ap.{name}.{_key(thr)}"] = curves[name][thr].ap
+        metrics[f"ap.{name}.mean"] = float(np.mean([curves[name][thr].ap for thr in settings.thresholds]))
+    for thr in settings.thresholds:
+        metrics[f"map.{_key(thr)}"] = float(np.mean([metrics[f"ap.{name}.{_key(thr)}"] for name in MAP_CLASSES]))
+    metrics["map.mean"] = float(np.mean([metrics[f"ap.{name}.mean"] for name in MAP_CLASSES]))
+    return MapEvaluation(metrics=metrics, curves=curves,
+                         num_gt=dict(zip(MAP_CLASSES, num_gt)),
+                         num_pred={name: int(sum(len(s) for s in scores[c])) for c, name in enumerate(MAP_CLASSES)})
+
+
+def evaluate_map(pairs: Sequence[tuple[SampleGT, MapPredictions | None]], frame: str,
+                 settings: MapSettings = VAD, workers: int = 1) -> dict[str, float]:
+    """``{"ap.<class>.<thr>", "ap.<class>.mean", "map.<thr>", "map.mean"}`` (module docstring)."""
+    return evaluate_map_detailed(pairs, frame, settings, workers).metrics

@@ -1,0 +1,103 @@
+"""Scoring end to end on a converted synthetic set: oracle identity, baselines, the CLI and its reports."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cli.eval import main as genad_eval
+from genad_data.convert.pipeline import ConvertConfig, convert
+from genad_data.synth.generate import SynthConfig, synthesize
+from genad_eval import baselines
+from genad_eval.ground_truth import load_ground_truth
+
+VERSION = "v1.0-trainval"
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    root = tmp_path_factory.mktemp("nuscenes")
+    synthesize(SynthConfig(out_dir=root, version=VERSION, num_scenes=6, keyframes_per_scene=14, write_images=False,
+                           seed=5), progress=False)
+    out = tmp_path_factory.mktemp("shards")
+    convert(ConvertConfig(dataroot=root, out_dir=out, version=VERSION, include_images=False), progress=False)
+    return out
+
+
+def _score(runner, shards, predictions, tmp_path, *extra):
+    metrics = tmp_path / "metrics.json"
+    result = runner.invoke(genad_eval, ["score", str(predictions), "--gt", str(shards), "--split", "all",
+                                        "--protocol", "all", "--json", str(metrics), *extra])
+    assert result.exit_code == 0, result.output
+    return json.loads(metrics.read_text()), result.output
+
+
+@pytest.mark.parametrize("frame", ["ego", "lidar"])
+def test_oracle_scores_are_perfect_where_no_protocol_quirk_prevents_it(shards, tmp_path, frame):
+    runner = CliRunner()
+    preds = tmp_path / "oracle.json"
+    assert runner.invoke(genad_eval, ["baseline", "oracle", "--gt", str(shards), "--out", str(preds), "--split", "all",
+                                      "--frame", frame]).exit_code == 0
+    m, out = _score(runner, shards, preds, tmp_path)
+    assert m["meta"]["samples"] == 84 and m["meta"]["frame"] == frame and m["meta"]["not_submitted"] == []
+    for name in ("genad", "vad", "uniad", "bevplanner", "strict"):
+        plan = m[name]["planning"]
+        for h in ("1s", "2s", "3s", "avg"):
+            assert plan[f"l2_at_{h}"] == pytest.approx(0.0, abs=1e-9)
+            assert plan[f"l2_upto_{h}"] == pytest.approx(0.0, abs=1e-9)
+            assert plan[f"collision_at_{h}"] == 0.0 and plan[f"collision_any_{h}"] == 0.0
+        assert m[name]["map"]["map.mean"] == pytest.approx(1.0)
+        det = m[name]["detection"]
+        present = [c for c, n in det["counts"]["gt"].items() if n > 0]
+        assert present and all(det["ap"][c][t] == pytest.approx(1.0) for c in present for t in det["ap"][c]
+                               if name in ("uniad", "bevplanner", "strict"))
+    # Samples scored: VAD-style protocols only score samples with the whole 3 s future; UniAD scores every one.
+    assert m["vad"]["planning"]["samples"] == 6 * (14 - 6) and m["uniad"]["planning"]["samples"] == 84
+    # Our protocol's motion has no window quirk: EPA 1 and zero errors.
+    for bucket in ("car", "pedestrian"):
+        strict = m["strict"]["motion"][bucket]
+        assert strict["epa"] == pytest.approx(1.0) and strict["min_ade"] == pytest.approx(0.0, abs=1e-9)
+    assert "Planning (L2 in m, collision in %)" in out
+
+
+def test_baselines_rank_as_expected(shards, tmp_path):
+    gt = load_ground_truth(shards, "all")
+    runner = CliRunner()
+    l2 = {}
+    for name in ("stationary", "constant-velocity", "ego-mlp"):
+        path = tmp_path / f"{name}.json"
+        result = runner.invoke(genad_eval, ["baseline", name, "--gt", str(shards), "--out", str(path), "--split", "all"])
+        assert result.exit_code == 0, result.output
+        m, _ = _score(runner, shards, path, tmp_path)
+        l2[name] = m["vad"]["planning"]["l2_upto_avg"]
+        assert m["meta"]["not_submitted"] == ["agents", "map"] and "motion" not in m["vad"]
+    # Standing still is worse than keeping the current velocity (the egos mostly drive).
+    assert l2["constant-velocity"] < l2["stationary"]
+    assert all(math.isfinite(v) for v in l2.values())
+    # The constant-velocity plan is what it says: 0.5 k s of the current ego velocity.
+    doc = baselines.constant_velocity(gt)
+    token = next(iter(gt))
+    np.testing.assert_allclose(doc["results"][token]["plan"][5], 3.0 * gt[token].ego_velocity)
+
+
+def test_score_cli_errors_and_partial(shards, tmp_path):
+    runner = CliRunner()
+    preds = tmp_path / "cv.json"
+    runner.invoke(genad_eval, ["baseline", "constant-velocity", "--gt", str(shards), "--out", str(preds), "--split", "all"])
+    doc = json.loads(preds.read_text())
+    dropped = sorted(doc["results"])[0]
+    del doc["results"][dropped]
+    preds.write_text(json.dumps(doc))
+    result = runner.invoke(genad_eval, ["score", str(preds), "--gt", str(shards), "--split", "all"])
+    assert result.exit_code == 2 and f"results['{dropped}']: missing" in result.output
+    m, out = _score(runner, shards, preds, tmp_path, "--allow-partial", "--markdown", str(tmp_path / "r.md"),
+                    "--plots", str(tmp_path / "plots"))
+    assert m["meta"]["missing"] == 1 and m["meta"]["samples"] == 83
+    assert (tmp_path / "r.md").read_text().startswith("# Scores: constant-velocity")
+    assert (tmp_path / "plots" / "planning_per_horizon.png").read_bytes()[:4] == b"\x89PNG"
+    (tmp_path / "bad.json").write_text("[1, 2")
+    bad = runner.invoke(genad_eval, ["score", str(tmp_path / "bad.json"), "--gt", str(shards)])
+    assert bad.exit_code == 2 and "not a JSON file" in bad.output
