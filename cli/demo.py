@@ -1,4 +1,5 @@
-"""``make demo``: synthesise a small world, convert it to shards, print the inspect summary and draw a keyframe."""
+"""``make demo``: synthesise a small world, convert it to shards, print the inspect summary, draw a keyframe,
+and score a baseline planner under every protocol."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,7 +15,7 @@ import click
 def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> None:
     """Write a small synthetic nuScenes-format dataset, convert it, and draw one keyframe from each."""
     from genad_data.synth.generate import SynthConfig, synthesize
-    from genad_data.atomic_io import write_bytes
+    from genad_data.atomic_io import write_bytes, write_json
     from genad_data.convert.pipeline import ConvertConfig, convert
     from genad_data.drawing import encode_png
     from genad_data.nuscenes.tables import NuScenesTables
@@ -35,9 +36,24 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> Non
     write_bytes(shards_png, encode_png(keyframe_image(shards.keyframe(_busiest_keyframe(tables)))))
     click.echo(format_report(inspect_shards(shards)))
     click.echo("")
+    # A baseline planner scored under every protocol.
+    from genad_eval import baselines
+    from genad_eval.ground_truth import load_ground_truth
+    from genad_eval.protocols import PROTOCOLS, headline_keys
+    from genad_eval.report import console_report, write_metrics_json
+    from genad_eval.score import score_file
+
+    predictions = out_dir / "predictions_constant_velocity.json"
+    write_json(predictions, baselines.constant_velocity(load_ground_truth(shards_dir, "val")))
+    report = score_file(predictions, shards_dir, split="val", protocols=list(PROTOCOLS))
+    metrics = out_dir / "metrics_constant_velocity.json"
+    write_metrics_json(metrics, report)
+    click.echo(console_report(report, headline_keys(list(PROTOCOLS))))
+    click.echo("")
     click.echo(f"dataset:  {data}  ({summary.counts['sample']} keyframes, {summary.counts['sample_annotation']} boxes,"
                f" {summary.seconds:.0f} s)")
     click.echo(f"shards:   {shards_dir}  ({converted.rows} rows, {converted.seconds:.0f} s)")
+    click.echo(f"scores:   {metrics} (constant-velocity baseline, val split, every protocol)")
     click.echo(f"pictures: {png} (from the nuScenes files), {shards_png} (from the shards)")
 
 
