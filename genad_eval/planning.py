@@ -63,7 +63,7 @@ Implementation
 per-step breakdown (raw and masked indicators). Pure helpers: :func:`l2_errors`, :func:`l2_at`,
 :func:`l2_upto`, :func:`masked_indicators`, :func:`aggregate`, :func:`displacement_headings`,
 :func:`path_yaw_headings`, :func:`ego_footprint_cells`, :func:`obstacle_raster`, :func:`boundary_raster`
-(full-grid reference rasters), :func:`resample_polyline`. The evaluator never fills whole grids: candidate
+(full-grid reference rasters). The evaluator never fills whole grids: candidate
 (footprint, shape) pairs come from bounding boxes and a separating-axis test with a 3-cell margin, and per
 sample-step only the candidate shapes are drawn (cv2) into a patch = the union of their bounding boxes clipped
 to the grid, which gives the same pixels as the full grid (tested against :func:`obstacle_raster`). The
@@ -109,6 +109,7 @@ import numpy as np
 import shapely
 
 from genad_data.classes import CATEGORIES, CATEGORY_TO_DETECTION
+from genad_data.convert.vector_map import resample_polylines
 from genad_eval.ground_truth import SampleGT
 
 NUM_STEPS: Final = 6
@@ -476,37 +477,6 @@ def _image_to_native(settings, img):
     """Image [row, col] → [i_u, i_v]."""
     out = img.T.astype(bool)                    # [col, row]
     return out[:, ::-1] if settings.raster == "vad" else out
-
-
-def resample_polyline(points: np.ndarray, num: int) -> np.ndarray:
-    """``num`` points equally spaced in arc length along a polyline (P, 2) (as shapely ``interpolate`` at
-    ``linspace(0, length, num)``)."""
-    return resample_polylines([np.asarray(points, float)], num)[0]
-
-
-def resample_polylines(polylines: Sequence[np.ndarray], num: int) -> np.ndarray:
-    """Vectorised :func:`resample_polyline` over polylines with ≥ 1 point each → (n, num, 2)."""
-    if not len(polylines):
-        return np.zeros((0, num, 2))
-    lens = np.array([len(p) for p in polylines])
-    pts = np.concatenate([np.asarray(p, float)[:, :2] for p in polylines])
-    first = np.concatenate([[0], np.cumsum(lens)[:-1]])
-    last = first + lens - 1
-    pid = np.repeat(np.arange(len(lens)), lens)
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    seg[pid[1:] != pid[:-1]] = 0.0                      # no segment between consecutive polylines
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    start, length = cum[first], cum[last] - cum[first]
-    t = start[:, None] + np.linspace(0.0, 1.0, num)[None] * length[:, None]
-    j = np.searchsorted(cum, t, "right") - 1
-    j = np.clip(j, first[:, None], np.maximum(last - 1, first)[:, None])
-    j1 = np.minimum(j + 1, last[:, None])
-    d = cum[j1] - cum[j]
-    frac = np.where(d > 0, (t - cum[j]) / np.where(d > 0, d, 1.0), 0.0).clip(0.0, 1.0)
-    out = pts[j] + frac[..., None] * (pts[j1] - pts[j])
-    out[:, -1] = pts[last]
-    out[:, 0] = pts[first]
-    return out
 
 
 # ----------------------------------------------------------------------------------------------------------

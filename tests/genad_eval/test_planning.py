@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+
+from genad_data.convert.vector_map import resample_polyline
 import pytest
 
 from genad_eval import planning as P
@@ -404,7 +406,7 @@ def test_boundary_intersection_bevplanner():
     assert sc.gt_boundary[0].tolist() == [False] * 5 + [True]
     assert sc.boundary[0].tolist() == [0, 0, 1, 1, 0, 0]
     # polyline resampling (BEV-Planner's 20 points)
-    r = P.resample_polyline(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 9.0]]), 20)
+    r = resample_polyline(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 9.0]]), 20)
     assert r.shape == (20, 2) and np.allclose(r[0], 0) and np.allclose(r[-1], [10, 9]) and np.allclose(r[1], [1, 0])
 
 
@@ -477,7 +479,7 @@ def test_patch_rasterisation_matches_full_grid(settings):
         cells_g = P.ego_footprint_cells(gt_n, hg, sett, 0.5 + LIDAR_X, nf.forward)
         segs = []
         for pts in gt.map_points:
-            r = P.resample_polyline(pts, 20)
+            r = resample_polyline(pts, 20)
             segs.append(np.stack([r[:-1], r[1:]], axis=1))
         braster = P.boundary_raster(np.concatenate(segs) @ nf.rotation.T, sett)
         for k in range(6):
