@@ -58,6 +58,17 @@ def _predictions(gt: dict, n_agents: int, n_map: int, seed: int) -> dict:
     return doc
 
 
+def _rounded(x):
+    """Numbers to millimetres (what a model's float32 output needs), as JSON writers usually do."""
+    if isinstance(x, float):
+        return round(x, 3)
+    if isinstance(x, list):
+        return [_rounded(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _rounded(v) for k, v in x.items()}
+    return x
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--gt", type=Path, required=True, help="shards folder")
@@ -65,16 +76,22 @@ def main() -> None:
     parser.add_argument("--agents", type=int, default=300)
     parser.add_argument("--map-elements", type=int, default=100)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--samples", type=int, default=None, help="score only the first N samples (the rest missing)")
     args = parser.parse_args()
 
     gt = load_ground_truth(args.gt, args.split)
+    if args.samples:
+        gt = dict(list(gt.items())[:args.samples])
     print(f"{len(gt)} samples; writing predictions ({args.agents} agents × 6 modes, {args.map_elements} map elements) ...")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "predictions.json"
-        write_json(path, _predictions(gt, args.agents, args.map_elements, seed=0))
+        doc = _predictions(gt, args.agents, args.map_elements, seed=0)
+        write_json(path, _rounded(doc))
+        del doc
         print(f"predictions.json: {path.stat().st_size / 1e9:.2f} GB")
         t0 = time.perf_counter()
-        report = score_file(path, args.gt, split=args.split, protocols=list(PROTOCOLS), workers=args.workers)
+        report = score_file(path, args.gt, split=args.split, protocols=list(PROTOCOLS), workers=args.workers,
+                            allow_partial=bool(args.samples))
         total = time.perf_counter() - t0
     seconds = report["meta"]["seconds"]
     sections = ("planning", "motion", "detection", "map")

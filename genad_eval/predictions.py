@@ -197,7 +197,6 @@ def _agents(value, where: str, labels: dict, attributes: dict) -> AgentPredictio
     score = _array([a["score"] for a in value], (k,), f"{where}[*].score") if k else np.zeros(0)
     label = np.empty(k, dtype=np.int64)
     attrs: list[str | None] = []
-    trajectories, traj_scores = [], []
     for i, a in enumerate(value):
         if a["label"] not in labels:
             raise PredictionError(f"{where}[{i}].label: unknown label {a['label']!r}")
@@ -206,10 +205,7 @@ def _agents(value, where: str, labels: dict, attributes: dict) -> AgentPredictio
         if attr is not None and attr not in attributes:
             raise PredictionError(f"{where}[{i}].attribute: unknown attribute {attr!r}")
         attrs.append(attr)
-        traj = _array(a["trajectories"], (-1, NUM_STEPS, 2), f"{where}[{i}].trajectories")
-        ts = _array(a["trajectory_scores"], (len(traj),), f"{where}[{i}].trajectory_scores")
-        trajectories.append(traj)
-        traj_scores.append(ts)
+    trajectories, traj_scores = _trajectories(value, where)
     if k:  # locate the offending agent for a clearer message
         for name, arr in (("size", size), ("score", score)):
             bad = np.flatnonzero((arr <= 0).any(axis=-1) if name == "size" else (arr < 0) | (arr > 1))
@@ -218,6 +214,28 @@ def _agents(value, where: str, labels: dict, attributes: dict) -> AgentPredictio
                                       + ("sizes must be positive" if name == "size" else "scores must be in [0, 1]"))
     return AgentPredictions(center, size, yaw, velocity, label, score, tuple(attrs), tuple(trajectories),
                             tuple(traj_scores))
+
+
+def _trajectories(agents: list, where: str) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """Every agent's (modes, 6, 2) trajectories and (modes,) scores; all agents at once when they have the
+    same number of modes (the usual case), agent by agent otherwise or to name the agent at fault."""
+    if not agents:
+        return (), ()
+    try:
+        traj = np.asarray([a["trajectories"] for a in agents], dtype=np.float64)
+        scores = np.asarray([a["trajectory_scores"] for a in agents], dtype=np.float64)
+        uniform = (traj.ndim == 4 and traj.shape[2:] == (NUM_STEPS, 2) and scores.shape == traj.shape[:2]
+                   and np.isfinite(traj).all() and np.isfinite(scores).all())
+    except (TypeError, ValueError):
+        uniform = False
+    if uniform:
+        return tuple(traj), tuple(scores)
+    trajectories, traj_scores = [], []
+    for i, a in enumerate(agents):
+        t = _array(a["trajectories"], (-1, NUM_STEPS, 2), f"{where}[{i}].trajectories")
+        trajectories.append(t)
+        traj_scores.append(_array(a["trajectory_scores"], (len(t),), f"{where}[{i}].trajectory_scores"))
+    return tuple(trajectories), tuple(traj_scores)
 
 
 def _map(value, where: str, labels: dict) -> MapPredictions:
