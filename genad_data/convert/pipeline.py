@@ -31,6 +31,7 @@ from genad_data.nuscenes.can_bus import CanBus
 from genad_data.nuscenes.map_expansion import MapExpansion
 from genad_data.nuscenes.splits import scene_splits
 from genad_data.nuscenes.tables import DatasetError, NuScenesTables
+from genad_data.progress import progress_bar
 from genad_data.shards.schema import SCHEMA, SCHEMA_VERSION
 
 MANIFEST = "manifest.json"
@@ -214,7 +215,7 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
     todo = [job for job in jobs if job[0] not in reused]
 
     _CTX = _Context(cfg, tables, splits)
-    bar = _progress(len(todo), progress)
+    bar = progress_bar(len(todo), progress, "shard", "convert")
     try:
         if cfg.workers > 1 and len(todo) > 1:
             ctx = multiprocessing.get_context("fork")
@@ -281,14 +282,3 @@ def _reusable_shards(cfg: ConvertConfig, out: Path, jobs) -> dict[int, dict]:
             keep[entry["index"]] = entry
     return keep
 
-
-class _NoBar:
-    def update(self, n: int) -> None: ...
-    def close(self) -> None: ...
-
-
-def _progress(total: int, enabled: bool):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-    return tqdm(total=total, unit="shard", desc="convert")

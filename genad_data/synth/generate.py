@@ -24,21 +24,45 @@ from datetime import datetime, timedelta, timezone
 from importlib import resources
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from genad_data.classes import (ATTRIBUTES, CAMERA_CHANNELS, CATEGORIES, CATEGORY_DESCRIPTIONS, LIDAR_CHANNEL,
-                                LOCATIONS, RADAR_CHANNELS, VISIBILITY_LEVELS, visibility_token)
-from genad_data.frames import pose_matrix_2d, yaw_to_quaternion
-from genad_data.synth.can_bus import can_messages, write_can_bus
 from genad_data.atomic_io import write_bytes, write_json
+from genad_data.classes import (
+    ATTRIBUTES,
+    CAMERA_CHANNELS,
+    CATEGORIES,
+    CATEGORY_DESCRIPTIONS,
+    LIDAR_CHANNEL,
+    LOCATIONS,
+    RADAR_CHANNELS,
+    VISIBILITY_LEVELS,
+    visibility_token,
+)
+from genad_data.drawing import encode_png
+from genad_data.frames import pose_matrix_2d, yaw_to_quaternion
+from genad_data.progress import progress_bar
+from genad_data.synth.can_bus import can_messages, write_can_bus
 from genad_data.synth.lidar import cast_lidar, write_pcd_bin
-from genad_data.synth.map_expansion import (empty_map_expansion, town_to_map_expansion, write_map_expansion,
-                                            write_semantic_prior_png)
-from genad_data.synth.render import GroundScene, encode_jpeg, render_camera, visible_fractions
+from genad_data.synth.map_expansion import (
+    empty_map_expansion,
+    town_to_map_expansion,
+    write_map_expansion,
+    write_semantic_prior_png,
+)
+from genad_data.synth.render import (
+    GroundScene,
+    encode_jpeg,
+    render_camera,
+    visible_fractions,
+)
 from genad_data.synth.rig import Rig, cam2ego, nuscenes_rig, sensor2ego
-from genad_data.synth.scenario import (EGO_WHEELBASE_M, Scenario, ScenarioConfig,
-                                       SceneRecording, ego_box_center)
+from genad_data.synth.scenario import (
+    EGO_WHEELBASE_M,
+    Scenario,
+    ScenarioConfig,
+    SceneRecording,
+    ego_box_center,
+)
 from genad_data.synth.solids import building_solid, solid_for
 from genad_data.synth.tables import TableSet, link_chain
 from genad_data.synth.town import Town, build_town, make_token
@@ -426,7 +450,7 @@ def synthesize(cfg: SynthConfig, progress: bool = True) -> SynthSummary:
         for name, records in static.items():
             tables[name].extend(records)
         jobs = list(enumerate(names))
-        bar = _progress(len(jobs), progress)
+        bar = progress_bar(len(jobs), progress, "scene", "synth")
         if cfg.workers > 1:
             ctx = multiprocessing.get_context("fork" if os.name == "posix" else "spawn")
             with ctx.Pool(cfg.workers, initializer=_init_worker, initargs=(cfg,)) as pool:
@@ -462,17 +486,5 @@ def _write_maps(cfg: SynthConfig, town: Town) -> None:
         if loc == cfg.location:
             write_semantic_prior_png(png, town)
         else:
-            ok, buf = cv2.imencode(".png", np.zeros((20, 20), np.uint8))
-            write_bytes(png, buf.tobytes())
+            write_bytes(png, encode_png(np.zeros((20, 20), np.uint8)))
 
-
-class _NoBar:
-    def update(self, n: int) -> None: ...
-    def close(self) -> None: ...
-
-
-def _progress(total: int, enabled: bool):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-    return tqdm(total=total, unit="scene", desc="synth")
