@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from genad_data.frames import wrap_angle
 from genad_eval.ground_truth import SampleGT
 
 
@@ -33,7 +34,7 @@ def points_to(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
 def yaws_to(transform: np.ndarray, yaws: np.ndarray) -> np.ndarray:
     """Headings (rad) of the ego frame in the evaluation frame (rotation about z only), wrapped to [-π, π)."""
     offset = math.atan2(transform[1, 0], transform[0, 0])
-    return (np.asarray(yaws, dtype=np.float64) + offset + np.pi) % (2 * np.pi) - np.pi
+    return wrap_angle(np.asarray(yaws, dtype=np.float64) + offset)
 
 
 def reference_point_ego(gt: SampleGT, frame: str) -> np.ndarray:

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from genad_data.frames import wrap_angle
+
 
 @dataclass(frozen=True)
 class FutureBoxes:
@@ -129,7 +131,7 @@ def _reframed_boxes(row, current_from_future: np.ndarray) -> FutureBoxes:
     r, t = current_from_future[:3, :3], current_from_future[:3, 3]
     center = np.asarray(row.box_center_m, np.float64).reshape(-1, 3) @ r.T + t
     yaw = np.asarray(row.box_yaw_rad, np.float64) + np.arctan2(r[1, 0], r[0, 0])
-    return FutureBoxes(center=center, size_wlh=row.box_size_wlh_m, yaw=(yaw + np.pi) % (2 * np.pi) - np.pi,
+    return FutureBoxes(center=center, size_wlh=row.box_size_wlh_m, yaw=wrap_angle(yaw),
                        label=row.box_label, category=tuple(row.box_category), visibility=row.box_visibility,
                        num_lidar_pts=row.box_num_lidar_pts, num_radar_pts=row.box_num_radar_pts,
                        instance=tuple(row.box_instance_token))

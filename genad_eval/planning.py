@@ -110,6 +110,7 @@ import shapely
 
 from genad_data.classes import CATEGORIES, CATEGORY_TO_DETECTION
 from genad_data.convert.vector_map import resample_polylines
+from genad_data.frames import wrap_angle
 from genad_eval.ground_truth import SampleGT
 
 NUM_STEPS: Final = 6
@@ -368,10 +369,6 @@ def path_yaw_headings(path: np.ndarray, forward: np.ndarray, min_chord_m: float 
         prev = np.where(ok[..., k], psi[..., k], prev)
         out[..., k] = prev
     return out
-
-
-def _wrap(a):
-    return (np.asarray(a, float) + np.pi) % (2 * np.pi) - np.pi
 
 
 def footprint_lattice(settings: PlanningSettings, offset_m: float, forward: np.ndarray) -> tuple[int, int, int, int]:
@@ -1005,7 +1002,7 @@ def score_planning(pairs: Sequence[tuple[SampleGT, np.ndarray]], frame: str,
     else:
         psi_pred = path_yaw_headings(pred_n, nf.forward, settings.heading_min_step_m)
         fwd_angle = 0.0 if frame == "ego" else math.pi / 2
-        psi_gt = _wrap(inp.gt_yaw - fwd_angle)
+        psi_gt = wrap_angle(inp.gt_yaw - fwd_angle)
 
     # footprints: pred then GT, valid steps only
     s_idx, k_idx = np.nonzero(inp.step_valid)

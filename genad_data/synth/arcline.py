@@ -24,12 +24,9 @@ from functools import cached_property
 
 import numpy as np
 
+from genad_data.frames import wrap_angle
+
 _STRAIGHT_RECORD_RADIUS_M = 999.0  # radius written for records whose arc slots are empty (unused by the devkit)
-
-
-def wrap_angle(angle_rad):
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi
 
 
 @dataclass(frozen=True)

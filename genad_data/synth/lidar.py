@@ -7,6 +7,7 @@ nuScenes ``.pcd.bin`` rows [x, y, z, intensity, ring] (float32); ring = beam ind
 from __future__ import annotations
 
 from genad_data.atomic_io import write_bytes
+from genad_data.frames import wrap_angle
 
 from functools import lru_cache
 from typing import Sequence
@@ -68,7 +69,7 @@ def _ray_windows(corners_l: np.ndarray, centers_l: np.ndarray, elevations: np.nd
     rho_corners = np.hypot(corners_l[..., 0], corners_l[..., 1])
     r_h = np.max(np.hypot(corners_l[..., 0] - centers_l[:, None, 0], corners_l[..., 1] - centers_l[:, None, 1]), axis=1)
     phi_c = np.arctan2(centers_l[:, 1], centers_l[:, 0])
-    rel = (np.arctan2(corners_l[..., 1], corners_l[..., 0]) - phi_c[:, None] + np.pi) % (2 * np.pi) - np.pi
+    rel = wrap_angle(np.arctan2(corners_l[..., 1], corners_l[..., 0]) - phi_c[:, None])
     lo, hi = phi_c + rel.min(axis=1), phi_c + rel.max(axis=1)
     a0 = np.floor((lo + np.pi) / delta).astype(np.int64) - 1
     n_az = np.floor((hi + np.pi) / delta).astype(np.int64) + 2 - a0

@@ -188,7 +188,8 @@ import math  # noqa: E402
 
 from shapely import ops as shapely_ops  # noqa: E402
 
-from genad_data.synth.arcline import PathPiece, wrap_angle  # noqa: E402
+from genad_data.frames import wrap_angle  # noqa: E402
+from genad_data.synth.arcline import PathPiece  # noqa: E402
 
 GRID_N = 4
 SPACING_RANGE_M = (150.0, 190.0)
