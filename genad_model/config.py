@@ -1,0 +1,242 @@
+"""Configuration of the GenAD network: frozen dataclasses and the three presets ``paper``, ``official``, ``tiny``.
+
+Frames and units: the network works in the current keyframe's **ego frame** (x forward, y left, z up,
+origin at the rear axle on the ground), metres, radians, seconds. The BEV grid covers ``x_range_m`` by
+``y_range_m``; BEV rows index x (forward), columns index y (left), so a BEV map is ``(B, C, bev_h, bev_w)``
+with ``bev_h`` cells along x. Normalised BEV coordinates ``(u, v)`` in [0, 1] are ``u`` along y (columns,
+the image-x axis of ``grid_sample``) and ``v`` along x (rows).
+
+The upstream GenAD code works in the LiDAR frame (x right, y forward) with the same 30 m × 60 m extent;
+``docs/model.md`` lists how the presets map onto it and where the official code differs from the paper.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """The perception range and the BEV grid, ego frame, metres."""
+
+    x_range_m: tuple[float, float] = (-30.0, 30.0)   # forward
+    y_range_m: tuple[float, float] = (-15.0, 15.0)   # left
+    z_range_m: tuple[float, float] = (-0.5, 3.5)     # up, from the ground under the rear axle
+    bev_h: int = 100        # cells along x
+    bev_w: int = 100        # cells along y
+    image_hw: tuple[int, int] = (384, 640)   # network input size (padded), pixels
+    pillar_heights: int = 4                  # Z anchors per BEV cell for spatial cross-attention
+
+    @property
+    def cell_x_m(self) -> float:
+        return (self.x_range_m[1] - self.x_range_m[0]) / self.bev_h
+
+    @property
+    def cell_y_m(self) -> float:
+        return (self.y_range_m[1] - self.y_range_m[0]) / self.bev_w
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """Image backbone (ResNet, torchvision layout) and its one-level FPN neck."""
+
+    depth: Literal["tiny", 18, 34, 50] = 50
+    frozen_stages: int = 1            # stem + layer1 get no gradient (as the paper / official code)
+    frozen_batchnorm: bool = True     # every BatchNorm with fixed statistics and affine parameters
+    out_stage: int = 4                # use the output of layer4 (C5, stride 32); 3 → C4 (stride 16)
+    pretrained_path: str | None = None   # a local torchvision-format state dict; nothing is downloaded
+
+
+@dataclass(frozen=True)
+class BEVEncoderConfig:
+    """BEVFormer-style encoder: temporal self-attention, spatial cross-attention, FFN (post-norm)."""
+
+    layers: int = 3
+    heads: int = 8
+    ffn_dim: int = 512
+    tsa_points: int = 4               # sampling points per head in temporal self-attention
+    sca_points_per_anchor: int = 2    # sampling points per Z anchor in spatial cross-attention
+    dropout: float = 0.1
+    use_ego_status: bool = False      # add an MLP of the ego state to every BEV query (official: on, via can_bus)
+    ego_state_dim: int = 5            # (vx, vy, ax, ay, yaw rate): ego frame, m/s, m/s², rad/s
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Agent queries decoded to 3D boxes (10 classes, box and velocity)."""
+
+    queries: int = 300
+    layers: int = 3
+    heads: int = 8
+    points: int = 4                   # deformable sampling points per head on the BEV
+    ffn_dim: int = 512
+    dropout: float = 0.1
+    num_classes: int = len(DETECTION_CLASSES)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    """Map instance × point queries decoded to polylines."""
+
+    instances: int = 100
+    points: int = 20
+    layers: int = 3
+    heads: int = 8
+    sample_points: int = 4
+    ffn_dim: int = 512
+    dropout: float = 0.1
+    num_classes: int = len(MAP_CLASSES)
+
+
+@dataclass(frozen=True)
+class InteractionConfig:
+    """Instance-centric scene representation: ego–agent self-attention and instance→map cross-attention."""
+
+    ego_agent_layers: int = 3
+    map_layers: int = 3
+    heads: int = 8
+    ffn_dim: int = 512
+    dropout: float = 0.1
+    ego_agent_interaction: bool = True   # False: the paper's "w/o E→A" (ego and agents cannot attend to each other)
+    map_score_threshold: float = 0.5     # map instances below this class probability are not attended to
+    map_radius_m: float = 15.0           # an instance attends to map elements whose nearest point is this close
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Trajectory prior (VAE) and latent future generation (GRU) with the waypoint decoders."""
+
+    modes: int = 6                    # agent trajectory modes
+    steps: int = 6                    # future steps, 0.5 s apart
+    ego_modes: int = 3                # one per driving command (right, left, straight)
+    latent_dim: int = 512
+    per_instance_latent: bool = True  # paper: a Gaussian per instance; official: one per scene (mean-pooled)
+    gru_hidden: int = 512
+    gru_layers: int = 1               # gru_layers × gru_hidden must equal the instance state size (2 × dim)
+    decoder_hidden: int = 1024        # waypoint MLP hidden width
+    log_sigma_clamp: float = 5.0
+    trajectory_prior: bool = True     # TPM; False: no VAE, the generator starts from the instance state alone
+    latent_generation: bool = True    # LFTG; False: one MLP decodes all steps at once, no GRU
+    sample_at_inference: bool = False  # False: use the prior mean; True: sample p(z|I) with the given seed
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (the official config's effective weights) and matching costs."""
+
+    det_cls: float = 2.0
+    det_box: float = 0.25
+    det_code_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2)
+    det_match_cls: float = 2.0
+    det_match_box: float = 0.25
+    map_cls: float = 2.0
+    map_pts: float = 1.0
+    map_dir: float = 0.005
+    map_match_cls: float = 2.0
+    map_match_pts: float = 1.0
+    motion_reg: float = 0.2
+    motion_cls: float = 0.2
+    plan_reg: float = 1.0
+    plan_boundary: float = 1.0
+    plan_collision: float = 1.0
+    plan_direction: float = 0.5
+    kl: float = 1.0
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    plan_boundary_margin_m: float = 1.0
+    plan_collision_margin_m: tuple[float, float] = (3.0, 1.5)   # (longitudinal x, lateral y), ego frame
+    plan_collision_radius_m: float = 3.0
+    plan_direction_radius_m: float = 2.0
+    score_threshold: float = 0.5      # predicted agents / map elements used by the planning losses
+
+
+@dataclass(frozen=True)
+class GenADConfig:
+    """The whole network. ``dim`` is the token width; the instance state is ``2 * dim``."""
+
+    name: str = "paper"
+    dim: int = 256
+    history_frames: int = 2           # previous keyframes whose BEV feeds temporal self-attention
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    bev: BEVEncoderConfig = field(default_factory=BEVEncoderConfig)
+    detection: DetectionConfig = field(default_factory=DetectionConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    interaction: InteractionConfig = field(default_factory=InteractionConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        t = self.trajectory
+        if t.gru_layers * t.gru_hidden != 2 * self.dim:
+            raise ValueError(f"trajectory.gru_layers × gru_hidden ({t.gru_layers} × {t.gru_hidden}) must equal "
+                             f"the instance state size 2 × dim = {2 * self.dim}")
+        if self.dim % self.bev.heads or self.dim % self.detection.heads or self.dim % self.interaction.heads:
+            raise ValueError(f"dim {self.dim} must be divisible by every attention head count")
+
+    def replace(self, **changes) -> "GenADConfig":
+        """A copy with top-level fields replaced; nested ones via e.g. ``trajectory=dataclasses.replace(...)``."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "GenADConfig":
+        nested = {"geometry": GeometryConfig, "backbone": BackboneConfig, "bev": BEVEncoderConfig,
+                  "detection": DetectionConfig, "map": MapConfig, "interaction": InteractionConfig,
+                  "trajectory": TrajectoryConfig, "loss": LossConfig}
+        kwargs = {}
+        for key, value in data.items():
+            if key in nested:
+                sub = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+                kwargs[key] = nested[key](**sub)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)
+
+
+def paper() -> GenADConfig:
+    """As the paper describes it: ResNet-50, 640×360 input (padded to 640×384), BEV 100×100, 100 map × 20 points,
+    300 agents, hidden 256, per-instance latent 512, GRU hidden 512, 3 layers per attention block."""
+    return GenADConfig(name="paper")
+
+
+def official() -> GenADConfig:
+    """The structural choices of the authors' code where they differ from the paper, without its indexing bugs:
+    a scene-pooled VAE with latent 32, 1-layer interaction blocks, a 4-layer GRU of 128, ego state in the BEV."""
+    return GenADConfig(
+        name="official",
+        bev=BEVEncoderConfig(use_ego_status=True),
+        interaction=InteractionConfig(ego_agent_layers=1, map_layers=1),
+        trajectory=TrajectoryConfig(latent_dim=32, per_instance_latent=False, gru_hidden=128, gru_layers=4),
+    )
+
+
+def tiny() -> GenADConfig:
+    """Every component at small widths (about 1–2 M parameters) for CPU tests and toy training."""
+    return GenADConfig(
+        name="tiny",
+        dim=64,
+        geometry=GeometryConfig(bev_h=24, bev_w=24, image_hw=(96, 160)),
+        backbone=BackboneConfig(depth="tiny", frozen_stages=0, frozen_batchnorm=False, out_stage=4),
+        bev=BEVEncoderConfig(layers=2, heads=4, ffn_dim=128),
+        detection=DetectionConfig(queries=50, layers=2, heads=4, ffn_dim=128),
+        map=MapConfig(instances=20, points=10, layers=2, heads=4, ffn_dim=128),
+        interaction=InteractionConfig(ego_agent_layers=1, map_layers=1, heads=4, ffn_dim=128),
+        trajectory=TrajectoryConfig(latent_dim=32, gru_hidden=32, gru_layers=4, decoder_hidden=128),
+    )
+
+
+PRESETS = {"paper": paper, "official": official, "tiny": tiny}
+
+
+def preset(name: str) -> GenADConfig:
+    """The preset called ``name`` (``paper``, ``official`` or ``tiny``)."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ValueError(f"unknown model preset {name!r}; choose one of {sorted(PRESETS)}") from None
