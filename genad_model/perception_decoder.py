@@ -64,10 +64,15 @@ class PerceptionDecoderLayer(nn.Module):
     def forward(self, query: torch.Tensor, query_pos: torch.Tensor, bev: torch.Tensor, reference: torch.Tensor,
                 bev_hw: tuple[int, int]) -> torch.Tensor:
         query = self.self_attention(query, query_pos=query_pos)
-        location = reference.flip(-1)[:, :, None, :]            # (B, Q, 1 level, 2) as (column ŷ, row x̂)
-        attended = self.cross_attention(query + query_pos, bev, location, [bev_hw])
+        attended = self.cross_attend(query, query_pos, bev, reference, bev_hw)
         query = self.cross_norm(query + self.cross_dropout(attended))
         return self.ffn(query)
+
+    def cross_attend(self, query: torch.Tensor, query_pos: torch.Tensor, bev: torch.Tensor, reference: torch.Tensor,
+                     bev_hw: tuple[int, int]) -> torch.Tensor:
+        """The deformable cross-attention alone (no residual): samples the BEV around each reference (B, Q, D)."""
+        location = reference.flip(-1)[:, :, None, :]            # (B, Q, 1 level, 2) as (column ŷ, row x̂)
+        return self.cross_attention(query + query_pos, bev, location, [bev_hw])
 
 
 def check_bev(bev: torch.Tensor, dim: int, geometry: GeometryConfig) -> None:
