@@ -48,7 +48,7 @@ def match_detections(cls_logits: torch.Tensor, box_codes: torch.Tensor, gt_boxes
                      gt_labels: torch.Tensor, loss: LossConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """One sample's assignment (query indices, GT indices); see ``detection_cost`` for the shapes."""
     with torch.no_grad():
-        return hungarian(detection_cost(cls_logits, box_codes, gt_boxes, gt_labels, loss))
+        return hungarian(detection_cost(cls_logits.float(), box_codes.float(), gt_boxes.float(), gt_labels, loss))
 
 
 def ordering_indices(points: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -97,6 +97,7 @@ def match_map(cls_logits: torch.Tensor, points_hat: torch.Tensor, gt_orderings_h
               loss: LossConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One sample's assignment (query indices, GT indices, chosen ordering of each pair); see ``map_cost``."""
     with torch.no_grad():
-        cost, ordering = map_cost(cls_logits, points_hat, gt_orderings_hat, gt_valid, gt_labels, loss)
+        cost, ordering = map_cost(cls_logits.float(), points_hat.float(), gt_orderings_hat.float(), gt_valid,
+                                  gt_labels, loss)
         pred_idx, gt_idx = hungarian(cost)
         return pred_idx, gt_idx, ordering[pred_idx, gt_idx]

@@ -25,10 +25,12 @@ def map_loss(output: MapOutput, targets: Targets, config: GenADConfig) -> dict[s
     layers, b, v, c = output.cls_logits.shape
     p = output.points.shape[3]
     if output.points.shape != (layers, b, v, p, 2):
-        raise ValueError(f"points must be (L, B, V, P, 2) = {(layers, b, v, 'P', 2)}, got {tuple(output.points.shape)}")
+        raise ValueError(f"points must be (L, B, V, P, 2) with (L, B, V) = {(layers, b, v)} as cls_logits, "
+                         f"got {tuple(output.points.shape)}")
     check_targets(targets, b, ("map_points", "map_labels", "map_closed"))
     cfg, geo = config.loss, config.geometry
-    gt_orderings, gt_valid = [], []
+    gt_labels = [labels.reshape(-1) for labels in targets.map_labels]
+    gt_orderings, gt_orderings_hat, gt_valid = [], [], []
     for i in range(b):
         gt_points = targets.map_points[i].to(output.points.dtype)
         if gt_points.numel() == 0:
@@ -37,6 +39,7 @@ def map_loss(output: MapOutput, targets: Targets, config: GenADConfig) -> dict[s
             raise ValueError(f"targets.map_points[{i}] must be (V_i, {p}, 2), got {tuple(gt_points.shape)}")
         orderings, valid = map_orderings(gt_points, targets.map_closed[i].reshape(-1))
         gt_orderings.append(orderings)
+        gt_orderings_hat.append(normalise_xy(orderings, geo))
         gt_valid.append(valid)
     terms: dict[str, torch.Tensor] = {}
     for layer in range(layers):
@@ -45,10 +48,9 @@ def map_loss(output: MapOutput, targets: Targets, config: GenADConfig) -> dict[s
         labels = torch.full((b, v), c, dtype=torch.long, device=logits.device)   # c = background
         pred_rows, target_rows = [], []
         for i in range(b):
-            orderings_hat = normalise_xy(gt_orderings[i], geo)
-            pred_idx, gt_idx, order = match_map(logits[i], points_hat[i], orderings_hat, gt_valid[i],
-                                                targets.map_labels[i].reshape(-1), cfg)
-            labels[i, pred_idx] = targets.map_labels[i].reshape(-1)[gt_idx]
+            pred_idx, gt_idx, order = match_map(logits[i], points_hat[i], gt_orderings_hat[i], gt_valid[i],
+                                                gt_labels[i], cfg)
+            labels[i, pred_idx] = gt_labels[i][gt_idx]
             pred_rows.append(points[i, pred_idx])
             target_rows.append(gt_orderings[i][gt_idx, order])
         pred, target = torch.cat(pred_rows), torch.cat(target_rows)                  # (M, P, 2) metres
