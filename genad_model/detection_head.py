@@ -13,8 +13,12 @@ from torch import nn
 
 from genad_model.box_coding import CODE_DIM
 from genad_model.config import GenADConfig
-from genad_model.perception_decoder import (PerceptionDecoderLayer, check_bev, classification_branch,
-                                            regression_branch)
+from genad_model.perception_decoder import (
+    PerceptionDecoderLayer,
+    check_bev,
+    classification_branch,
+    regression_branch,
+)
 from genad_model.transformer import inverse_sigmoid
 
 

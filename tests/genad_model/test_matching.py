@@ -7,8 +7,14 @@ import torch
 
 from genad_model.box_coding import encode_boxes
 from genad_model.config import LossConfig
-from genad_model.matching import (ORDERING_SENTINEL, detection_cost, hungarian, map_cost, map_orderings,
-                                  match_map)
+from genad_model.matching import (
+    ORDERING_SENTINEL,
+    detection_cost,
+    hungarian,
+    map_cost,
+    map_orderings,
+    match_map,
+)
 
 
 def brute_force_min(cost: torch.Tensor) -> float:
