@@ -193,7 +193,7 @@ class ImageBackbone(nn.Module):
             return []
         return [self.resnet.conv1, self.resnet.bn1] + self.resnet.stages[:k]
 
-    def train(self, mode: bool = True) -> "ImageBackbone":
+    def train(self, mode: bool = True) -> ImageBackbone:
         super().train(mode)
         for module in self.frozen_modules():
             module.eval()
@@ -212,7 +212,7 @@ class ImageBackbone(nn.Module):
         """
         state = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
         if not isinstance(state, dict):
-            raise ValueError(f"{os.fspath(path)} does not hold a state dict (got {type(state).__name__})")
+            raise TypeError(f"{os.fspath(path)} does not hold a state dict (got {type(state).__name__})")
         if "state_dict" in state and isinstance(state["state_dict"], dict):
             state = state["state_dict"]
         skipped = ("fc.",) + tuple(f"layer{s}." for s in range(self.config.out_stage + 1, 5))

@@ -11,8 +11,16 @@ from torch import nn
 
 from genad_model.batch import NUM_CAMERAS
 from genad_model.config import GenADConfig
-from genad_model.spatial_attention import SpatialCrossAttention, pillar_anchors, project_to_cameras
-from genad_model.temporal_attention import TemporalSelfAttention, align_previous_bev, bev_reference_points
+from genad_model.spatial_attention import (
+    SpatialCrossAttention,
+    pillar_anchors,
+    project_to_cameras,
+)
+from genad_model.temporal_attention import (
+    TemporalSelfAttention,
+    align_previous_bev,
+    bev_reference_points,
+)
 from genad_model.transformer import FeedForward
 
 __all__ = ["BEVEncoder", "BEVEncoderLayer", "align_previous_bev"]
@@ -103,7 +111,7 @@ class BEVEncoder(nn.Module):
                 prev_valid: torch.Tensor, ego_motion: torch.Tensor,
                 ego_state: torch.Tensor | None = None) -> torch.Tensor:
         self._check_inputs(features, ego2img, prev_bev, prev_valid, ego_motion, ego_state)
-        b, cams, d, fh, fw = features.shape
+        b, cams, _, fh, fw = features.shape
         geo = self.config.geometry
         query = self.bev_queries.weight[None].expand(b, -1, -1)
         if self.ego_mlp is not None:

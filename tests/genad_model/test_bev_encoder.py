@@ -8,7 +8,11 @@ import torch
 
 from genad_model.bev_encoder import BEVEncoder, align_previous_bev
 from genad_model.config import tiny
-from genad_model.spatial_attention import SpatialCrossAttention, pillar_anchors, project_to_cameras
+from genad_model.spatial_attention import (
+    SpatialCrossAttention,
+    pillar_anchors,
+    project_to_cameras,
+)
 from genad_model.synthetic_batch import synthetic_batch
 from genad_model.temporal_attention import TemporalSelfAttention, bev_reference_points
 
@@ -161,7 +165,7 @@ def test_output_shape_with_and_without_previous_bev():
     torch.manual_seed(0)
     config = tiny()
     encoder = BEVEncoder(config).eval()
-    features, ego2img, prev, motion, _ = _inputs(config, 2, seed=0)
+    features, ego2img, _, motion, _ = _inputs(config, 2, seed=0)
     with torch.no_grad():
         first = encoder(features, ego2img, None, torch.zeros(2, dtype=torch.bool), motion)
         second = encoder(features, ego2img, first, torch.ones(2, dtype=torch.bool), motion)
@@ -207,7 +211,7 @@ def test_gradients_reach_the_queries_and_both_attentions():
 def test_wrong_inputs_give_clear_errors():
     config = tiny()
     encoder = BEVEncoder(config)
-    features, ego2img, prev, motion, ego_state = _inputs(config, 2, seed=3)
+    features, ego2img, prev, motion, _ = _inputs(config, 2, seed=3)
     valid = torch.ones(2, dtype=torch.bool)
     with pytest.raises(ValueError, match=r"features must be \(B, 6, 64, h, w\)"):
         encoder(features[:, :5], ego2img, prev, valid, motion)

@@ -21,7 +21,7 @@ def _bilinear(level: torch.Tensor, x: float, y: float) -> torch.Tensor:
 
 def _loop_reference(value, shapes, locations, weights):
     b, _, heads, ch = value.shape
-    _, nq, _, levels, points, _ = locations.shape
+    _, nq, _, _, points, _ = locations.shape
     out = torch.zeros(b, nq, heads * ch, dtype=value.dtype)
     starts = [0]
     for h, w in shapes:
