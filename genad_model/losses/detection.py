@@ -8,24 +8,14 @@ layer gives ``det.cls``/``det.box``, earlier layers ``det.d0.cls``, ``det.d1.cls
 from __future__ import annotations
 
 import torch
-import torch.distributed as dist
 
 from genad_model.batch import Targets
 from genad_model.box_coding import encode_boxes
 from genad_model.config import GenADConfig
 from genad_model.detection_head import DetectionOutput
 from genad_model.losses.focal import one_hot_targets, sigmoid_focal_loss
+from genad_model.losses.reduction import average_factor
 from genad_model.matching import match_detections
-
-
-def average_factor(count: torch.Tensor | float, device: torch.device | str) -> torch.Tensor:
-    """The loss normaliser: ``count`` averaged over processes under torch.distributed (identity otherwise),
-    clamped to ≥ 1; a 0-d float tensor."""
-    factor = torch.as_tensor(count, dtype=torch.float32, device=device).clone()
-    if dist.is_available() and dist.is_initialized():
-        dist.all_reduce(factor)
-        factor = factor / dist.get_world_size()
-    return factor.clamp(min=1.0)
 
 
 def layer_prefix(task: str, layer: int, layers: int) -> str:

@@ -7,6 +7,7 @@ from genad_model.batch import Targets
 from genad_model.config import GenADConfig
 from genad_model.future_labels import per_step_offsets
 from genad_model.losses.focal import sigmoid_focal_loss
+from genad_model.losses.reduction import average_factor
 from genad_model.trajectory_generator import TrajectoryOutput
 
 
@@ -26,7 +27,7 @@ def motion_loss(trajectory: TrajectoryOutput, assignments: list[tuple[torch.Tens
 
     ``assignments[b] = (query_indices, gt_indices)`` from the detection matching. reg: L1 of the best mode's per-step
     offsets vs the GT offsets (annotated steps only); cls: focal loss on the (B, A, M) mode logits, target = the best
-    mode for matched queries, background for the rest. Both are divided by the number of matched queries (≥ 1).
+    mode for matched queries, background for the rest. Both are divided by the number of matched queries (≥ 1, averaged over processes).
     """
     offsets, logits = trajectory.agent_offsets, trajectory.agent_mode_logits
     if len(assignments) != offsets.shape[0]:
@@ -46,7 +47,7 @@ def motion_loss(trajectory: TrajectoryOutput, assignments: list[tuple[torch.Tens
         reg = reg + ((chosen - gt_offsets).abs() * gt_mask[..., None]).sum()
         cls_target[b, query_idx, best] = 1.0
         matched += len(query_idx)
-    normaliser = max(matched, 1)
+    normaliser = average_factor(matched, offsets.device)
     cls = sigmoid_focal_loss(logits, cls_target, config.loss.focal_alpha, config.loss.focal_gamma)
     return {"motion.reg": config.loss.motion_reg * reg / normaliser,
             "motion.cls": config.loss.motion_cls * cls / normaliser}

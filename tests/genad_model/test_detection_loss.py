@@ -9,7 +9,8 @@ import torch
 from genad_model.box_coding import encode_boxes
 from genad_model.config import tiny
 from genad_model.detection_head import DetectionOutput
-from genad_model.losses.detection import average_factor, detection_loss
+from genad_model.losses.detection import detection_loss
+from genad_model.losses.reduction import average_factor
 from genad_model.synthetic_batch import synthetic_batch
 
 CONFIG = tiny()

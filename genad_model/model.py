@@ -1,0 +1,156 @@
+"""GenAD: the whole network, from the six camera images to agent futures and the ego plan.
+
+Data flow for a batch of B samples with F frames (previous keyframes oldest first, the current one last):
+
+1. backbone + FPN on every image → (B, 6, D, h, w) per frame;
+2. BEV encoder: the previous frames under ``no_grad`` in eval mode (their BEV only feeds the temporal
+   self-attention of the next frame), then the current frame with gradients → BEV (B, bev_h·bev_w, D);
+3. agent decoder → boxes and agent tokens; map decoder → polylines and map point tokens;
+4. scene interaction: agent-mode tokens + the ego token, ego–agent self-attention, instance→map
+   cross-attention → instance states (B, N, 2D), N = A·M + 1 (the ego is the last row);
+5. trajectory prior (VAE): the posterior from the states and the ground-truth futures in training, the
+   prior at inference;
+6. latent generation: a GRU over T steps in the latent space, waypoint decoders → agent and ego offsets.
+
+With ``batch.targets`` the forward pass also computes every loss (the trajectory posterior needs the
+detection assignment, so losses cannot be separated from the forward pass); ``output.loss`` is their sum.
+Everything is in the current keyframe's ego frame, metres.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from genad_model.backbone import ImageBackbone
+from genad_model.batch import Batch
+from genad_model.bev_encoder import BEVEncoder
+from genad_model.box_coding import decode_boxes
+from genad_model.config import GenADConfig
+from genad_model.detection_head import AgentDecoder, DetectionOutput
+from genad_model.future_labels import future_labels
+from genad_model.losses.detection import detection_loss
+from genad_model.losses.kl import kl_loss
+from genad_model.losses.map import map_loss
+from genad_model.losses.motion import motion_loss
+from genad_model.losses.planning import planning_loss
+from genad_model.map_head import MapDecoder, MapOutput
+from genad_model.scene_interaction import SceneInteraction
+from genad_model.trajectory_generator import TrajectoryGenerator, TrajectoryOutput
+from genad_model.trajectory_prior import PriorOutput, TrajectoryPrior
+
+
+@dataclass(frozen=True)
+class GenADOutput:
+    """Everything the network produces for a batch.
+
+    - ``bev``: (B, bev_h·bev_w, D) the current BEV;
+    - ``detection`` / ``map``: per-decoder-layer outputs (see their dataclasses);
+    - ``instance_state``: (B, N, 2D) map-aware instance tokens, row N−1 is the ego;
+    - ``prior``: the latent distributions and the sample used (None without the trajectory prior);
+    - ``trajectory``: agent / ego per-step offsets and mode logits;
+    - ``plan_xy``: (B, T, 2) the ego origin's future positions for each sample's command (m, ego frame);
+    - ``losses``: named weighted loss terms when the batch carries targets, else an empty dict.
+    """
+
+    bev: torch.Tensor
+    detection: DetectionOutput
+    map: MapOutput
+    instance_state: torch.Tensor
+    prior: PriorOutput | None
+    trajectory: TrajectoryOutput
+    plan_xy: torch.Tensor
+    losses: dict[str, torch.Tensor]
+
+    @property
+    def loss(self) -> torch.Tensor:
+        """The total loss (sum of the named weighted terms)."""
+        if not self.losses:
+            raise ValueError("no losses: the batch carried no targets")
+        return torch.stack(list(self.losses.values())).sum()
+
+
+class GenAD(nn.Module):
+    """The GenAD network; ``GenAD(preset("tiny"))`` for CPU experiments."""
+
+    def __init__(self, config: GenADConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.backbone = ImageBackbone(config.backbone, config.dim)
+        self.bev_encoder = BEVEncoder(config)
+        self.agent_decoder = AgentDecoder(config)
+        self.map_decoder = MapDecoder(config)
+        self.scene = SceneInteraction(config)
+        self.prior = TrajectoryPrior(config) if config.trajectory.trajectory_prior else None
+        self.generator = TrajectoryGenerator(config)
+
+    def image_features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 6, 3, H, W) normalised images → (B, 6, D, h, w) FPN features."""
+        b, c = images.shape[:2]
+        features = self.backbone(images.flatten(0, 1))
+        return features.view(b, c, *features.shape[1:])
+
+    def encode_bev(self, batch: Batch) -> torch.Tensor:
+        """The current frame's BEV (B, bev_h·bev_w, D); previous frames run without gradients in eval mode."""
+        prev_bev = None
+        frames = batch.num_frames
+        if frames > 1:
+            was_training = self.training
+            self.eval()
+            with torch.no_grad():
+                # The ego state of earlier frames is not in the batch; they see zeros (only the current frame's
+                # state is injected when use_ego_status is on).
+                zeros = None if batch.ego_state is None else torch.zeros_like(batch.ego_state)
+                for f in range(frames - 1):
+                    features = self.image_features(batch.images[:, f])
+                    prev_bev = self.bev_encoder(features, batch.ego2img[:, f], prev_bev, batch.prev_valid[:, f],
+                                                batch.ego_motion[:, f], zeros)
+            self.train(was_training)
+        features = self.image_features(batch.images[:, -1])
+        return self.bev_encoder(features, batch.ego2img[:, -1], prev_bev, batch.prev_valid[:, -1],
+                                batch.ego_motion[:, -1], batch.ego_state)
+
+    def forward(self, batch: Batch, generator: torch.Generator | None = None) -> GenADOutput:
+        """Run the network; with ``batch.targets`` also every loss. ``generator`` seeds prior sampling at
+        inference when ``trajectory.sample_at_inference`` is on."""
+        cfg = self.config
+        bev = self.encode_bev(batch)
+        detection = self.agent_decoder(bev)
+        map_out = self.map_decoder(bev)
+        agent_xy_m = decode_boxes(detection.box_codes[-1])[..., :2]
+        map_points_m = map_out.points[-1]
+        map_logits = map_out.cls_logits[-1]
+        state = self.scene(detection.tokens, agent_xy_m.detach(), map_out.tokens, map_points_m.detach(),
+                           map_logits.detach())
+
+        targets = batch.targets
+        losses: dict[str, torch.Tensor] = {}
+        future = None
+        assignments = None
+        if targets is not None:
+            det_losses, assignments = detection_loss(detection, targets, cfg)
+            losses.update(det_losses)
+            losses.update(map_loss(map_out, targets, cfg))
+            future = future_labels(assignments, targets, detection.tokens.shape[1], cfg)
+
+        prior = None
+        if self.prior is not None:
+            prior = self.prior(state, future if self.training else None, generator=generator)
+        trajectory = self.generator(state, None if prior is None else prior.z)
+
+        if targets is not None:
+            losses.update(motion_loss(trajectory, assignments, targets, cfg))
+            losses.update(planning_loss(trajectory, batch.command, targets, detection.cls_logits[-1], agent_xy_m,
+                                        map_logits, map_points_m, cfg))
+            if prior is not None and prior.posterior_mu is not None:
+                losses["kl"] = cfg.loss.kl * kl_loss(prior)
+
+        commanded = trajectory.ego_offsets[torch.arange(batch.batch_size, device=bev.device), batch.command]
+        return GenADOutput(bev=bev, detection=detection, map=map_out, instance_state=state, prior=prior,
+                           trajectory=trajectory, plan_xy=commanded.cumsum(dim=1), losses=losses)
+
+
+def count_parameters(module: nn.Module, trainable_only: bool = False) -> int:
+    """Number of parameters (all, or only those with ``requires_grad``)."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)

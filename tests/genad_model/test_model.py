@@ -1,0 +1,167 @@
+"""The whole network: shapes through every stage, losses, gradients, overfitting one batch, ablations."""
+import dataclasses
+
+import pytest
+import torch
+
+from genad_model.config import BackboneConfig, GeometryConfig, InteractionConfig, TrajectoryConfig, official, paper, tiny
+from genad_model.model import GenAD, count_parameters
+from genad_model.synthetic_batch import synthetic_batch
+
+
+def _small(config):
+    """The same structure on small images (the BEV and every width unchanged)."""
+    return dataclasses.replace(config, geometry=dataclasses.replace(config.geometry, image_hw=(64, 96)))
+
+
+def _check_shapes(config, out, b):
+    d, geo, det, mp, tr = config.dim, config.geometry, config.detection, config.map, config.trajectory
+    a, m, t = det.queries, tr.modes, tr.steps
+    assert out.bev.shape == (b, geo.bev_h * geo.bev_w, d)
+    assert out.detection.cls_logits.shape == (det.layers, b, a, det.num_classes)
+    assert out.detection.box_codes.shape == (det.layers, b, a, 10)
+    assert out.detection.tokens.shape == (b, a, d)
+    assert out.map.cls_logits.shape == (mp.layers, b, mp.instances, mp.num_classes)
+    assert out.map.points.shape == (mp.layers, b, mp.instances, mp.points, 2)
+    assert out.map.tokens.shape == (b, mp.instances, mp.points, d)
+    assert out.instance_state.shape == (b, a * m + 1, 2 * d)
+    assert out.trajectory.agent_offsets.shape == (b, a, m, t, 2)
+    assert out.trajectory.agent_mode_logits.shape == (b, a, m)
+    assert out.trajectory.ego_offsets.shape == (b, tr.ego_modes, t, 2)
+    assert out.plan_xy.shape == (b, t, 2)
+    for value in (out.bev, out.instance_state, out.trajectory.agent_offsets, out.plan_xy):
+        assert value.dtype == torch.float32 and torch.isfinite(value).all()
+
+
+def test_tiny_forward_shapes_and_losses_with_batch_2():
+    torch.manual_seed(0)
+    config = tiny()
+    model = GenAD(config)
+    batch = synthetic_batch(config, batch_size=2, seed=1)
+    out = model(batch)
+    _check_shapes(config, out, 2)
+    expected = {"det.cls", "det.box", "map.cls", "map.pts", "map.dir", "motion.reg", "motion.cls",
+                "plan.reg", "plan.boundary", "plan.collision", "plan.direction", "kl"}
+    assert expected <= set(out.losses)
+    assert all(v.dim() == 0 and torch.isfinite(v) for v in out.losses.values())
+    if config.trajectory.per_instance_latent:
+        assert out.prior.z.shape == (2, config.detection.queries * config.trajectory.modes + 1,
+                                     config.trajectory.latent_dim)
+
+
+def test_plan_is_the_cumulative_commanded_mode():
+    torch.manual_seed(0)
+    config = tiny()
+    model = GenAD(config).eval()
+    batch = synthetic_batch(config, batch_size=2, seed=2, with_targets=False)
+    with torch.no_grad():
+        out = model(batch)
+    assert out.losses == {}
+    for i in range(2):
+        expected = out.trajectory.ego_offsets[i, batch.command[i]].cumsum(0)
+        torch.testing.assert_close(out.plan_xy[i], expected)
+
+
+def test_official_structure_forward_shapes():
+    torch.manual_seed(0)
+    config = dataclasses.replace(_small(official()), history_frames=1)
+    model = GenAD(config).eval()
+    with torch.no_grad():
+        out = model(synthetic_batch(config, batch_size=1, seed=0, with_targets=False))
+    _check_shapes(config, out, 1)
+    assert out.prior.z.shape == (1, 1, 32)          # one Gaussian per scene
+
+
+def test_inference_is_deterministic_with_the_prior_mean():
+    torch.manual_seed(0)
+    config = tiny()
+    model = GenAD(config).eval()
+    batch = synthetic_batch(config, seed=3, with_targets=False)
+    with torch.no_grad():
+        a, b = model(batch), model(batch)
+    torch.testing.assert_close(a.plan_xy, b.plan_xy, rtol=0, atol=0)
+    torch.testing.assert_close(a.prior.z, a.prior.prior_mu)
+
+
+def test_gradients_reach_every_learning_parameter_and_no_frozen_one():
+    torch.manual_seed(0)
+    config = tiny()
+    # At initialisation every map / agent score is ≈ 0.01 (focal prior), below the 0.5 thresholds, so the
+    # instance→map attention and the planning losses would see nothing: open the thresholds.
+    config = dataclasses.replace(
+        config, backbone=BackboneConfig(depth="tiny", frozen_stages=1, frozen_batchnorm=True),
+        interaction=dataclasses.replace(config.interaction, map_score_threshold=0.0),
+        loss=dataclasses.replace(config.loss, score_threshold=0.0))
+    model = GenAD(config).train()
+    batch = synthetic_batch(config, batch_size=2, seed=4)
+    # The deformable offset/weight layers start at zero weight (Deformable DETR init), so the BEV positional
+    # embeddings only receive gradient once those have moved: check after one optimiser step.
+    optimiser = torch.optim.SGD(model.parameters(), lr=1e-2)
+    model(batch).loss.backward()
+    optimiser.step()
+    optimiser.zero_grad(set_to_none=True)
+    model(batch).loss.backward()
+    frozen = [n for n, p in model.named_parameters() if not p.requires_grad]
+    assert frozen and all(n.startswith("backbone.") for n in frozen)
+    for name, p in model.named_parameters():
+        if p.requires_grad:
+            assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reaches {name}"
+        else:
+            assert p.grad is None, f"frozen {name} received a gradient"
+
+
+@pytest.mark.parametrize("switch", ["ego_agent_interaction", "trajectory_prior", "latent_generation"])
+def test_ablation_switches_build_and_train(switch):
+    torch.manual_seed(0)
+    config = tiny()
+    if switch == "ego_agent_interaction":
+        config = dataclasses.replace(config, interaction=dataclasses.replace(config.interaction,
+                                                                             ego_agent_interaction=False))
+    else:
+        config = dataclasses.replace(config, trajectory=dataclasses.replace(config.trajectory, **{switch: False}))
+    model = GenAD(config)
+    out = model(synthetic_batch(config, batch_size=2, seed=5))
+    _check_shapes(config, out, 2)
+    assert ("kl" in out.losses) == (switch != "trajectory_prior")
+    out.loss.backward()
+
+
+def test_tiny_has_one_to_two_million_parameters():
+    assert 1.0e6 <= count_parameters(GenAD(tiny())) <= 2.0e6
+
+
+def test_official_parameter_count_matches_the_reference_count():
+    # ../shared/reference/genad_model.md §16.1 counts ≈ 47.2 M parameters for the official network from its
+    # module shapes (ResNet-50 23.5 M + FPN 1.1 M + ≈ 22.6 M of transformer and heads).
+    assert count_parameters(GenAD(official())) == pytest.approx(47.2e6, rel=0.02)
+
+
+def test_tiny_overfits_one_batch():
+    torch.manual_seed(0)
+    config = dataclasses.replace(tiny(), history_frames=1)
+    model = GenAD(config).train()
+    batch = synthetic_batch(config, batch_size=1, seed=6)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=0.0)
+    first = None
+    for step in range(120):
+        out = model(batch)
+        loss = out.loss
+        first = loss.item() if first is None else first
+        optimiser.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 35.0)
+        optimiser.step()
+    with torch.no_grad():
+        final = model(batch).loss.item()     # still in training mode: the same terms as the first step
+    assert final < 0.1 * first, (first, final)
+
+
+@pytest.mark.slow
+def test_paper_forward_and_backward_at_batch_1():
+    torch.manual_seed(0)
+    config = paper()
+    model = GenAD(config).train()
+    out = model(synthetic_batch(config, batch_size=1, seed=0))
+    _check_shapes(config, out, 1)
+    out.loss.backward()
+    assert model.generator is not None
