@@ -64,6 +64,13 @@ class GenADOutput:
     losses: dict[str, torch.Tensor]
 
     @property
+    def agent_trajectories_xy(self) -> torch.Tensor:
+        """(B, A, M, T, 2) absolute future centres of every agent query and mode (m, ego frame): the
+        last detection layer's centre plus the cumulative offsets."""
+        centres = decode_boxes(self.detection.box_codes[-1])[..., :2]
+        return centres[:, :, None, None, :] + self.trajectory.agent_offsets.cumsum(dim=3)
+
+    @property
     def loss(self) -> torch.Tensor:
         """The total loss (sum of the named weighted terms)."""
         if not self.losses:

@@ -60,6 +60,13 @@ def test_plan_is_the_cumulative_commanded_mode():
     for i in range(2):
         expected = out.trajectory.ego_offsets[i, batch.command[i]].cumsum(0)
         torch.testing.assert_close(out.plan_xy[i], expected)
+    # agent trajectories: the decoded centre plus the running sum of the offsets, step by step
+    centre = out.detection.box_codes[-1, 1, 3, :2]
+    offsets = out.trajectory.agent_offsets[1, 3, 2]
+    position = centre.clone()
+    for t in range(offsets.shape[0]):
+        position = position + offsets[t]
+        torch.testing.assert_close(out.agent_trajectories_xy[1, 3, 2, t], position)
 
 
 def test_official_structure_forward_shapes():
