@@ -1,72 +1,105 @@
 """Benchmark ``genad-eval score``: time per section for a nuScenes-val-sized set, every protocol.
 
 Predictions: for every sample 300 agents (the evaluable ground truth boxes, noised, plus random ones) with
-6 modes, 100 map elements of 20 points (noised ground truth plus random polylines), and a plan. Target:
-under 60 s on 2 cores for 6019 samples with every protocol.
+6 modes, 100 map elements (the noised ground truth map plus random polylines of 20 points), and a plan. The
+file is written sample by sample (it never is in memory as Python objects), at full float64 precision or
+rounded to millimetres (``--decimals 3``). Target: under 60 s on 2 cores for 6019 samples with every protocol,
+reading and validating the file included.
 
-    genad-data synth /tmp/val --scenes 150 --version v1.0-trainval --no-images --workers 2
-    genad-data convert /tmp/val /tmp/val_shards --version v1.0-trainval --no-images --workers 2
-    python benchmarks/bench_eval.py --gt /tmp/val_shards --split all
+    genad-data synth val/ --scenes 150 --version v1.0-trainval --no-images --workers 2     # 6000 keyframes
+    genad-data convert val/ val_shards/ --version v1.0-trainval --no-images --workers 2
+    python benchmarks/bench_eval.py --gt val_shards/ --split all                  # full precision, 3.8 GB
+    python benchmarks/bench_eval.py --gt val_shards/ --split all --decimals 3 --keep p.json   # mm, kept
+    python benchmarks/bench_eval.py --gt val_shards/ --split all --predictions p.json         # reuse a file
+
+``--workers`` (default 2) is passed to the reader and to map AP, as ``genad-eval score --workers``.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 
-from genad_data.atomic_io import write_json
 from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
 from genad_eval import baselines
-from genad_eval.ground_truth import load_ground_truth
+from genad_eval.ground_truth import SampleGT, load_ground_truth
+from genad_eval.predictions import load_predictions
 from genad_eval.protocols import PROTOCOLS
-from genad_eval.score import score_file
+from genad_eval.score import score
 
 
-def _predictions(gt: dict, n_agents: int, n_map: int, seed: int) -> dict:
+def _sample(token: str, g: SampleGT, n_agents: int, n_map: int, rng: np.random.Generator,
+            decimals: int | None) -> dict:
+    """One sample's predictions (numpy arrays, for orjson): the oracle's, noised, topped up with random ones."""
+    entry = baselines.oracle({token: g})["results"][token]
+
+    def r(x):
+        x = np.asarray(x, dtype=np.float64)
+        return np.round(x, decimals) if decimals is not None else x
+
+    def f(x: float) -> float:
+        return round(float(x), decimals) if decimals is not None else float(x)
+
+    agents = []
+    for a in entry["agents"][:n_agents]:
+        base = np.asarray(a["trajectories"][0])
+        agents.append({**a, "center": r(np.asarray(a["center"]) + rng.normal(0, 0.2, 3)), "size": r(a["size"]),
+                       "yaw": f(a["yaw"]), "velocity": r(a["velocity"]), "score": f(rng.uniform(0.3, 1.0)),
+                       "trajectories": r(base[None] + rng.normal(0, 0.5, (6, 6, 2))),
+                       "trajectory_scores": r(np.ones(6) / 6)})
+    extra = n_agents - len(agents)
+    if extra > 0:
+        centers = rng.uniform([-30, -15, 0.5], [30, 15, 1.5], (extra, 3))
+        trajs = r(centers[:, None, None, :2] + np.cumsum(rng.normal(0, 1, (extra, 6, 6, 2)), axis=2))
+        yaws, scores = rng.uniform(-3, 3, extra), rng.uniform(0.0, 0.5, extra)
+        vels, labels = r(rng.normal(0, 2, (extra, 2))), rng.integers(10, size=extra)
+        centers, size, mode_scores = r(centers), np.array([1.9, 4.5, 1.6]), r(np.ones(6) / 6)
+        agents += [{"center": centers[i], "size": size, "yaw": f(yaws[i]), "velocity": vels[i],
+                    "label": DETECTION_CLASSES[labels[i]], "score": f(scores[i]), "trajectories": trajs[i],
+                    "trajectory_scores": mode_scores} for i in range(extra)]
+    elements = [{**e, "points": r(np.asarray(e["points"]) + rng.normal(0, 0.2, (len(e["points"]), 2))),
+                 "score": f(rng.uniform(0.3, 1.0))} for e in entry["map"][:n_map]]
+    extra = n_map - len(elements)
+    if extra > 0:
+        starts = rng.uniform([-15, -30], [15, 30], (extra, 2))
+        lines = r(starts[:, None] + np.cumsum(rng.normal(0, 1.0, (extra, 20, 2)), axis=1))
+        labels, scores = rng.integers(3, size=extra), rng.uniform(0, 0.5, extra)
+        elements += [{"label": MAP_CLASSES[labels[i]], "score": f(scores[i]), "points": lines[i]} for i in range(extra)]
+    plan = r(np.asarray(entry["plan"]) + rng.normal(0, 0.3, (6, 2)))
+    return {"plan": plan, "agents": agents, "map": elements}
+
+
+def write_predictions(path: Path, gt: dict[str, SampleGT], n_agents: int, n_map: int, seed: int = 0,
+                      decimals: int | None = None) -> None:
+    """Write a predictions.json for every sample of ``gt``, one sample at a time (compact, as write_json)."""
     rng = np.random.default_rng(seed)
-    doc = baselines.oracle(gt)
-    for entry in doc["results"].values():
-        entry["plan"] = (np.asarray(entry["plan"]) + rng.normal(0, 0.3, (6, 2))).tolist()
-        agents = entry["agents"][:n_agents]
-        for a in agents:
-            a["center"] = (np.asarray(a["center"]) + rng.normal(0, 0.2, 3)).tolist()
-            a["score"] = float(rng.uniform(0.3, 1.0))
-            base = np.asarray(a["trajectories"][0])
-            a["trajectories"] = (base[None] + rng.normal(0, 0.5, (6, 6, 2))).tolist()
-            a["trajectory_scores"] = (np.ones(6) / 6).tolist()
-        while len(agents) < n_agents:
-            c = rng.uniform([-30, -15, 0.5], [30, 15, 1.5])
-            traj = c[:2] + np.cumsum(rng.normal(0, 1, (6, 6, 2)), axis=1)
-            agents.append({"center": c.tolist(), "size": [1.9, 4.5, 1.6], "yaw": float(rng.uniform(-3, 3)),
-                           "velocity": rng.normal(0, 2, 2).tolist(), "label": DETECTION_CLASSES[int(rng.integers(10))],
-                           "score": float(rng.uniform(0.0, 0.5)), "trajectories": traj.tolist(),
-                           "trajectory_scores": (np.ones(6) / 6).tolist()})
-        entry["agents"] = agents
-        elements = entry["map"][:n_map]
-        for e in elements:
-            e["points"] = (np.asarray(e["points"]) + rng.normal(0, 0.2, (len(e["points"]), 2))).tolist()
-            e["score"] = float(rng.uniform(0.3, 1.0))
-        while len(elements) < n_map:
-            start = rng.uniform([-15, -30], [15, 30])
-            pts = start + np.cumsum(rng.normal(0, 1.0, (20, 2)), axis=0)
-            elements.append({"label": MAP_CLASSES[int(rng.integers(3))], "score": float(rng.uniform(0, 0.5)),
-                             "points": pts.tolist()})
-        entry["map"] = elements
-    return doc
+    meta = {"format": "genad.predictions", "version": 1, "method": "noised-oracle", "frame": "ego",
+            "uses_ego_status": False, "uses_gt_command": False}
+    with open(path, "wb") as fh:
+        fh.write(b'{"meta":' + orjson.dumps(meta) + b',"results":{')
+        for i, (token, g) in enumerate(gt.items()):
+            entry = _sample(token, g, n_agents, n_map, rng, decimals)
+            fh.write((b"," if i else b"") + orjson.dumps(token) + b":"
+                     + orjson.dumps(entry, option=orjson.OPT_SERIALIZE_NUMPY))
+        fh.write(b"}}")
 
 
-def _rounded(x):
-    """Numbers to millimetres (what a model's float32 output needs), as JSON writers usually do."""
-    if isinstance(x, float):
-        return round(x, 3)
-    if isinstance(x, list):
-        return [_rounded(v) for v in x]
-    if isinstance(x, dict):
-        return {k: _rounded(v) for k, v in x.items()}
-    return x
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process and of its finished child processes."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def _peak_rss_gib() -> tuple[float, float]:
+    """Peak resident set size (GiB) of this process and of its largest (waited-for) child process."""
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+            resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20)
 
 
 def main() -> None:
@@ -75,32 +108,52 @@ def main() -> None:
     parser.add_argument("--split", default="val")
     parser.add_argument("--agents", type=int, default=300)
     parser.add_argument("--map-elements", type=int, default=100)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--samples", type=int, default=None, help="score only the first N samples (the rest missing)")
+    parser.add_argument("--workers", type=int, default=2, help="processes for loading and map AP")
+    parser.add_argument("--samples", type=int, default=None, help="predict only the first N samples (the rest missing)")
+    parser.add_argument("--decimals", type=int, default=None, help="round the numbers (3: millimetres); default full precision")
+    parser.add_argument("--keep", type=Path, default=None, help="write the predictions here (kept) instead of a temp folder")
+    parser.add_argument("--predictions", type=Path, default=None, help="score this file instead of writing one")
     args = parser.parse_args()
 
+    from genad_data.shards.reader import Shards
+
+    t0 = time.perf_counter()
+    known = set(Shards.open(args.gt).read(columns=["sample_token"]).column("sample_token").to_pylist())
     gt = load_ground_truth(args.gt, args.split)
-    if args.samples:
-        gt = dict(list(gt.items())[:args.samples])
-    print(f"{len(gt)} samples; writing predictions ({args.agents} agents × 6 modes, {args.map_elements} map elements) ...")
+    gt_s = time.perf_counter() - t0
+    print(f"ground truth     {gt_s:8.1f} s   ({len(gt)} samples of split {args.split!r} from the shards)")
+    predicted = dict(list(gt.items())[:args.samples]) if args.samples else gt
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "predictions.json"
-        doc = _predictions(gt, args.agents, args.map_elements, seed=0)
-        write_json(path, _rounded(doc))
-        del doc
+        path = args.predictions or args.keep or Path(tmp) / "predictions.json"
+        if args.predictions is None:
+            print(f"writing predictions for {len(predicted)} samples ({args.agents} agents × 6 modes, "
+                  f"{args.map_elements} map elements, {'full precision' if args.decimals is None else f'{args.decimals} decimals'}) ...")
+            t0 = time.perf_counter()
+            write_predictions(path, predicted, args.agents, args.map_elements, decimals=args.decimals)
+            print(f"generate/write   {time.perf_counter() - t0:8.1f} s")
         print(f"predictions.json: {path.stat().st_size / 1e9:.2f} GB")
-        t0 = time.perf_counter()
-        report = score_file(path, args.gt, split=args.split, protocols=list(PROTOCOLS), workers=args.workers,
-                            allow_partial=bool(args.samples))
-        total = time.perf_counter() - t0
+        rss_before = _peak_rss_gib()[0]
+        t0, cpu0 = time.perf_counter(), _cpu_s()
+        predictions, info = load_predictions(path, known, set(gt), allow_partial=args.samples is not None,
+                                             workers=args.workers)
+        load_s, load_cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    rss_load = _peak_rss_gib()
+    print(f"load+validate    {load_s:8.1f} s   ({len(predictions.results)} samples, {load_cpu:.1f} CPU-s, "
+          f"{os.cpu_count()} CPUs, {args.workers} workers; peak RSS {rss_load[0]:.2f} GiB main (before loading "
+          f"{rss_before:.2f}), {rss_load[1]:.2f} GiB largest worker; load average {os.getloadavg()[0]:.1f})")
+    t0, cpu0 = time.perf_counter(), _cpu_s()
+    report = score(predictions, gt, list(PROTOCOLS), info, workers=args.workers)
+    scoring, scoring_cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     seconds = report["meta"]["seconds"]
     sections = ("planning", "motion", "detection", "map")
     print(f"{'protocol':12s}" + "".join(f"{s:>12s}" for s in sections))
     for name, secs in seconds.items():
         print(f"{name:12s}" + "".join(f"{secs.get(s, 0.0):12.2f}" for s in sections))
-    scoring = sum(sum(v.values()) for v in seconds.values())
-    print(f"scoring {scoring:.1f} s; loading and validating {total - scoring:.1f} s; total {total:.1f} s "
-          f"({args.workers} workers for map AP; sections with the same settings are computed once)")
+    rss_end = _peak_rss_gib()
+    print(f"ground truth {gt_s:.1f} s + load+validate {load_s:.1f} s + scoring {scoring:.1f} s ({scoring_cpu:.1f} "
+          f"CPU-s) = total {gt_s + load_s + scoring:.1f} s (sections with the same settings are computed once); "
+          f"peak RSS {rss_end[0]:.2f} GiB main, {rss_end[1]:.2f} GiB largest worker; load average "
+          f"{os.getloadavg()[0]:.1f} (other work on the machine slows every number)")
 
 
 if __name__ == "__main__":

@@ -70,11 +70,13 @@ def _map_with_curves(pairs, frame: str, settings, workers: int) -> dict:
 
 def score_file(predictions_path: Path, gt_path: Path, split: str = "val", protocols: Sequence[str] = ("genad",),
                allow_partial: bool = False, workers: int = 1) -> dict:
-    """Validate ``predictions_path`` against the shards' tokens, load the ground truth of ``split`` and score."""
+    """Validate ``predictions_path`` against the shards' tokens, load the ground truth of ``split`` and score;
+    ``workers`` processes read the predictions and compute map AP."""
     from genad_data.shards.reader import Shards
 
     shards = Shards.open(gt_path)
     known = set(shards.read(columns=["sample_token"]).column("sample_token").to_pylist())
     gt = load_ground_truth(gt_path, split)
-    predictions, info = load_predictions(predictions_path, known, set(gt), allow_partial=allow_partial)
+    predictions, info = load_predictions(predictions_path, known, set(gt), allow_partial=allow_partial,
+                                         workers=workers)
     return score(predictions, gt, protocols, info, workers=workers)
