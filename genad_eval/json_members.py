@@ -19,7 +19,8 @@ from __future__ import annotations
 import mmap
 import os
 import re
-from typing import Iterator
+from collections.abc import Iterator
+from itertools import pairwise
 
 WHITESPACE = b" \t\n\r"          # JSON's whitespace (``\s`` would also accept \f and \v)
 _COLON = re.compile(rb":[ \t\n\r]*\{")            # where an object-valued member may start (rare in this format)
@@ -118,4 +119,4 @@ def ranges(first: int, size: int, pieces: int) -> list[tuple[int, int]]:
     range its key starts in)."""
     pieces = max(1, min(pieces, size - first))
     bounds = [first + (size - first) * i // pieces for i in range(pieces + 1)]
-    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    return [(a, b) for a, b in pairwise(bounds) if b > a]

@@ -78,7 +78,7 @@ class Predictions:
 # Two readers give the same result (tested): the *chunked* reader cuts ``results`` into its members by scanning
 # the bytes (genad_eval.json_members), parses and validates the members in ``workers`` forked processes (each
 # member on its own, so no process ever holds the whole file as Python objects) and sends back only compact
-# arrays (``_Packed``); the *plain* reader parses the whole file at once. The chunked reader is used whenever it
+# arrays (``_Packed``, through a file in shared memory where there is one); the *plain* reader parses the whole file at once. The chunked reader is used whenever it
 # applies; the plain one when it does not (a file laid out otherwise, e.g. ``results`` before ``meta``, escaped
 # tokens, or anything that is not valid JSON) and produces every error about the file as a whole. A sample is
 # validated by the same function (``_sample``) in both, and errors are raised in the same order: the JSON, the
@@ -147,7 +147,7 @@ def load_predictions(path, known_tokens: set[str], evaluated_tokens: set[str], a
     ``known_tokens``: every sample token of the shards (a token outside them is an error);
     ``evaluated_tokens``: the tokens being scored (a missing one is an error unless ``allow_partial``).
     ``workers``: processes that parse and validate the samples; ``chunk_bytes``: bytes of the file per task
-    (default: at most 64 MiB, at least 4 tasks per worker). Returns the predictions of the evaluated tokens and
+    (default: a quarter of the file per worker, 1 to 64 MiB). Returns the predictions of the evaluated tokens and
     a report {"missing": n, "ignored": n}. Errors (``PredictionError``) name the file, the sample token and the
     field; nothing is scored then.
     """
@@ -242,8 +242,9 @@ def _read_plain(path, known_tokens: set[str], evaluated_tokens: set[str], allow_
     return head, keys, packed
 
 
-#: (file name as errors print it, evaluated tokens) of the chunked read in progress, read by forked workers.
-_TASK: tuple[str, set[str]] | None = None
+#: (file name as errors print it, evaluated tokens, shared-memory folder or None) of the chunked read in
+#: progress, read by forked workers.
+_TASK: tuple[str, set[str], str | None] | None = None
 
 
 def _read_chunked(path, evaluated_tokens: set[str], workers: int, chunk_bytes: int | None
@@ -266,30 +267,36 @@ def _read_chunked(path, evaluated_tokens: set[str], workers: int, chunk_bytes: i
         head = _loads(head_bytes + b"}}")
     except ValueError:
         return None
-    tasks = max(1, workers) * 4
-    if chunk_bytes is None:
-        chunk_bytes = max(1 << 20, min(64 << 20, -(-(size - first) // tasks)))
-    spans = json_members.ranges(first, size, max(tasks, -(-(size - first) // chunk_bytes)))
+    if chunk_bytes is None:     # 4 tasks per worker (balance), 1 to 64 MiB each (a small file: one, here)
+        chunk_bytes = max(1 << 20, min(64 << 20, -(-(size - first) // (4 * max(1, workers)))))
+    spans = json_members.ranges(first, size, -(-(size - first) // chunk_bytes))
     with _NoGC():
         return _run_spans(spans, workers, evaluated_tokens, str(path), head)
 
 
 def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set[str], name: str, head: dict
                ) -> tuple[dict, dict, dict] | None:
-    """``_read_chunked``'s result from reading ``spans`` of the file in ``workers`` processes."""
+    """``_read_chunked``'s result from reading ``spans`` of the file in ``workers`` processes (their arrays
+    come back through files in shared memory where there is one, else pickled)."""
     import multiprocessing
+    import os
+    import tempfile
 
     global _TASK
-    _TASK = (name, evaluated_tokens)
     packed: dict[str, _Packed | str | None] = {}
+    shared = None
     try:
         if workers > 1 and len(spans) > 1 and "fork" in multiprocessing.get_all_start_methods():
+            if os.path.isdir(_SHARED_MEMORY) and os.access(_SHARED_MEMORY, os.W_OK):
+                shared = tempfile.TemporaryDirectory(dir=_SHARED_MEMORY, prefix="genad-eval-")
+            _TASK = (name, evaluated_tokens, shared.name if shared else None)
             with multiprocessing.get_context("fork").Pool(min(workers, len(spans))) as pool:
-                for members in pool.imap(_read_span, spans):
+                for members in pool.imap(_read_span_for_parent, spans):
                     if members is None:
                         return None
-                    packed.update(members)
+                    packed.update(_received(members))
         else:
+            _TASK = (name, evaluated_tokens, None)
             for span in spans:
                 members = _read_span(span)
                 if members is None:
@@ -297,8 +304,87 @@ def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set
                 packed.update(members)
     finally:
         _TASK = None
+        if shared is not None:
+            shared.cleanup()
     keys = dict.fromkeys(packed)
     return head, keys, {t: p for t, p in packed.items() if p is not None}
+
+
+#: Where workers leave their arrays for the parent (a memory file system; absent outside Linux).
+_SHARED_MEMORY = "/dev/shm"
+_ALIGN = 64
+
+
+def _read_span_for_parent(span: tuple[int, int]):
+    """``_read_span`` in a worker: the arrays written to one file in the shared-memory folder of ``_TASK``
+    and replaced by (offset, dtype, shape), so that the parent maps them instead of unpickling copies; the
+    plain result where there is no such folder or the file cannot be written."""
+    import os
+    import tempfile
+
+    members = _read_span(span)
+    folder = _TASK[2]
+    if members is None or folder is None:
+        return members
+    arrays: list[np.ndarray] = []
+
+    def ref(a: np.ndarray) -> tuple:
+        arrays.append(np.ascontiguousarray(a))
+        return ("array", len(arrays) - 1)
+
+    encoded = [(t, p if p is None or isinstance(p, str) else _map_arrays(p, ref)) for t, p in members]
+    layout, offset = [], 0
+    for a in arrays:
+        layout.append((offset, a.dtype.str, a.shape))
+        offset += -(-a.nbytes // _ALIGN) * _ALIGN
+    try:
+        fd, path = tempfile.mkstemp(dir=folder)
+        with os.fdopen(fd, "wb") as fh:
+            for (start, _, _), a in zip(layout, arrays):
+                fh.seek(start)
+                fh.write(memoryview(a).cast("B") if a.nbytes else b"")
+            fh.truncate(offset)
+    except OSError:                      # e.g. the memory file system is full: send the arrays themselves
+        return members
+    return ("shared", path, offset, layout, encoded)
+
+
+def _received(result) -> list[tuple[str, _Packed | str | None]]:
+    """A worker's ``_read_span_for_parent`` result with its arrays mapped from the shared-memory file (the
+    file is removed at once; the memory stays until the arrays are freed)."""
+    import mmap
+    import os
+
+    if not (isinstance(result, tuple) and result and result[0] == "shared"):
+        return result
+    _, path, size, layout, encoded = result
+    buf = None
+    if size:
+        with open(path, "rb") as fh:
+            buf = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY)    # private: writable arrays, no copy
+    os.unlink(path)
+
+    def array(ref: tuple) -> np.ndarray:
+        start, dtype, shape = layout[ref[1]]
+        count = int(np.prod(shape, dtype=np.int64))
+        if count == 0:
+            return np.empty(shape, dtype=dtype)
+        return np.frombuffer(buf, dtype=dtype, count=count, offset=start).reshape(shape)
+
+    return [(t, p if p is None or isinstance(p, str) else _map_arrays(p, array, encoded_refs=True))
+            for t, p in encoded]
+
+
+def _map_arrays(obj, fn, encoded_refs: bool = False):
+    """``obj`` (nested tuples of arrays and None, as ``_Packed``) with ``fn`` applied to each array (to each
+    ("array", index) reference when ``encoded_refs``)."""
+    if obj is None:
+        return None
+    if encoded_refs and isinstance(obj, tuple) and len(obj) == 2 and obj[0] == "array":
+        return fn(obj)
+    if isinstance(obj, tuple):
+        return tuple(_map_arrays(x, fn, encoded_refs) for x in obj)
+    return fn(obj) if not encoded_refs else obj
 
 
 def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] | None:
@@ -307,7 +393,7 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
     by member."""
     from genad_eval import json_members
 
-    name, evaluated = _TASK
+    name, evaluated, _ = _TASK
     tables = _tables()
     out: list[tuple[str, _Packed | str | None]] = []
     buf = json_members.open_map(name)
@@ -346,7 +432,7 @@ def _sample(entry, where: str, tables: _Tables) -> _Packed:
         raise PredictionError(f"{where}: expected an object")
     extra = set(entry) - set(SECTIONS)
     if extra:
-        raise PredictionError(f"{where}: unknown field {sorted(extra)[0]!r} (expected {', '.join(SECTIONS)})")
+        raise PredictionError(f"{where}: unknown field {min(extra)!r} (expected {', '.join(SECTIONS)})")
     return (_plan(entry["plan"], f"{where}.plan") if "plan" in entry else None,
             _agents(entry["agents"], f"{where}.agents", tables) if "agents" in entry else None,
             _map(entry["map"], f"{where}.map", tables) if "map" in entry else None)

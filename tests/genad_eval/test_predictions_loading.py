@@ -95,10 +95,20 @@ def test_chunked_and_plain_reads_are_identical(tmp_path, workers, chunk_bytes):
     chunked = _chunked(path, workers, chunk_bytes)
     _assert_same(chunked, _plain(path))
     p, info = chunked
+    assert all(a.flags.writeable for a in (p.results[TOKENS[0]].plan, p.results[TOKENS[0]].agents.center,
+                                           p.results[TOKENS[0]].agents.trajectories[0], p.results[TOKENS[0]].map.points[0]))
     assert info == {"missing": 0, "ignored": 1} and p.sections == ("plan", "agents", "map")
     assert p.results[TOKENS[1]].agents.trajectories[2].shape == (1, 6, 2)
     assert p.results[TOKENS[0]].agents.attribute == (None, "pedestrian.moving", None, "pedestrian.moving", None)
     assert p.results[TOKENS[2]].agents.trajectories == () and p.results[TOKENS[3]].map.points == ()
+
+
+def test_arrays_come_back_pickled_where_there_is_no_shared_memory(tmp_path, monkeypatch):
+    path = _write(tmp_path, _doc())
+    shared = _chunked(path)
+    monkeypatch.setattr(predictions, "_SHARED_MEMORY", str(tmp_path / "absent"))
+    _assert_same(_chunked(path), shared)
+    _assert_same(shared, _plain(path))
 
 
 def test_indented_and_spaced_files_take_the_chunked_path(tmp_path):
@@ -178,7 +188,7 @@ def test_the_first_invalid_sample_in_token_order_is_reported_and_unknown_tokens_
     doc["results"][TOKENS[6]]["plan"] = [[math.nan, 0.0]] * 6                 # written as NaN (json.dumps)
     doc["results"][TOKENS[3]]["agents"][0]["label"] = "ufo"
     path = _write(tmp_path, doc)
-    assert "NaN" in open(path).read()
+    assert "NaN" in Path(path).read_text()
     message = _error(_chunked, path)
     assert message == _error(_plain, path) and f"results['{TOKENS[3]}'].agents[0].label" in message
     doc["results"]["e" * 32] = doc["results"][TOKENS[0]]
