@@ -1,6 +1,7 @@
 """``genad-eval``: score end-to-end driving predictions against the ground truth in the shards."""
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -25,7 +26,8 @@ def main() -> None:
 @click.option("--markdown", "md_path", type=click.Path(dir_okay=False, path_type=Path), help="Write a Markdown report.")
 @click.option("--plots", "plots_dir", type=click.Path(file_okay=False, path_type=Path), help="Write PNG plots here.")
 @click.option("--allow-partial", is_flag=True, help="Score the samples present and report how many are missing.")
-@click.option("--workers", default=1, show_default=True, help="Processes (for large sets).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes reading predictions.json and computing map AP [default: the CPU count, at most 8].")
 def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path: Path | None, md_path: Path | None,
           plots_dir: Path | None, allow_partial: bool, workers: int) -> None:
     """Score PREDICTIONS (predictions.json) against the ground truth in the shards."""
@@ -37,6 +39,8 @@ def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path
     from genad_eval.score import score_file
 
     names = list(PROTOCOLS) if protocol == "all" else [protocol]
+    if workers is None:
+        workers = min(os.cpu_count() or 1, 8)
     try:
         report = score_file(predictions, gt_path, split=split, protocols=names, allow_partial=allow_partial,
                             workers=workers)

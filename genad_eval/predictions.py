@@ -223,6 +223,11 @@ def _read_plain(path, known_tokens: set[str], evaluated_tokens: set[str], allow_
         data = path.read_bytes()
     except FileNotFoundError:
         raise PredictionError(f"{path}: no such file") from None
+    if not data.rstrip().endswith(b"}"):
+        # A truncated file fails only at its end; parsing it first would build nearly the whole document
+        # (≈ 6 times the file size in memory) for nothing.
+        raise PredictionError(f"{path}: not a JSON file of a predictions document (it does not end with the "
+                              f"closing '}}' of an object; truncated?)")
     with _NoGC():
         try:
             doc = _loads(data)

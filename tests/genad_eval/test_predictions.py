@@ -73,6 +73,8 @@ def test_bad_fields_name_the_token_and_the_field(tmp_path, mutate, message):
 def test_bad_files_and_meta(tmp_path):
     with pytest.raises(PredictionError, match="not a JSON file"):
         _load(tmp_path, "{not json")
+    with pytest.raises(PredictionError, match="not a JSON file.*truncated"):
+        _load(tmp_path, json.dumps(_doc())[:-7])
     with pytest.raises(PredictionError, match="meta.frame must be one of"):
         _load(tmp_path, _doc(meta={"format": "genad.predictions", "version": 1, "frame": "camera"}))
     with pytest.raises(PredictionError, match="meta.format/version"):
