@@ -6,6 +6,7 @@ import math
 import pytest
 import torch
 
+from genad_data.classes import CAMERA_CHANNELS
 from genad_model.bev_encoder import BEVEncoder, align_previous_bev
 from genad_model.config import tiny
 from genad_model.spatial_attention import (
@@ -13,7 +14,7 @@ from genad_model.spatial_attention import (
     pillar_anchors,
     project_to_cameras,
 )
-from genad_model.synthetic_batch import synthetic_batch
+from genad_model.synthetic_batch import camera_matrices, synthetic_batch
 from genad_model.temporal_attention import TemporalSelfAttention, bev_reference_points
 
 GEOMETRY = tiny().geometry     # x (-30, 30) m in 24 rows of 2.5 m, y (-15, 15) m in 24 columns of 1.25 m
@@ -222,3 +223,18 @@ def test_wrong_inputs_give_clear_errors():
     with_status = BEVEncoder(config.replace(bev=dataclasses.replace(config.bev, use_ego_status=True)))
     with pytest.raises(ValueError, match="ego_state"):
         with_status(features, ego2img, prev, valid, motion)
+
+
+def test_rig_cameras_see_the_bev_cells_in_their_direction():
+    # End to end through the nominal nuScenes rig of the synthetic batches: a pillar anchor 12 m ahead on the
+    # centre line is seen by CAM_FRONT only among {front, back}; 12 m behind by CAM_BACK; 10 m to the left by
+    # a left camera, not a right one (camera order: genad_data.classes.CAMERA_CHANNELS).
+    config = tiny()
+    ego2img = camera_matrices(config.geometry.image_hw)[None]
+    points = torch.tensor([[12.0, 0.0, 1.0], [-12.0, 0.0, 1.0], [1.0, 10.0, 1.0], [1.0, -10.0, 1.0]])
+    _, visible = project_to_cameras(points, ego2img, config.geometry.image_hw)
+    seen = {name: visible[0, i].tolist() for i, name in enumerate(CAMERA_CHANNELS)}
+    assert seen["CAM_FRONT"][0] and not seen["CAM_BACK"][0]
+    assert seen["CAM_BACK"][1] and not seen["CAM_FRONT"][1]
+    assert (seen["CAM_FRONT_LEFT"][2] or seen["CAM_BACK_LEFT"][2]) and not (seen["CAM_FRONT_RIGHT"][2] or seen["CAM_BACK_RIGHT"][2])
+    assert (seen["CAM_FRONT_RIGHT"][3] or seen["CAM_BACK_RIGHT"][3]) and not (seen["CAM_FRONT_LEFT"][3] or seen["CAM_BACK_LEFT"][3])
