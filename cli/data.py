@@ -94,7 +94,8 @@ def preview(dataroot: Path, version: str, sample_token: str | None, out_png: Pat
 def convert(dataroot: Path, out: Path, version: str, split: str, workers: int, image_scale: float, no_images: bool,
             scenes_per_shard: int, resume: bool, skip_bad: bool, quiet: bool) -> None:
     """Convert the nuScenes-format logs in DATAROOT into Parquet shards in OUT (one row per keyframe)."""
-    from genad_data.convert.pipeline import ConvertConfig, convert as run
+    from genad_data.convert.pipeline import ConvertConfig
+    from genad_data.convert.pipeline import convert as run
     from genad_data.nuscenes.tables import DatasetError
 
     try:

@@ -14,7 +14,6 @@ import click
 @click.option("--seed", default=0, show_default=True)
 def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> None:
     """Write a small synthetic nuScenes-format dataset, convert it, and draw one keyframe from each."""
-    from genad_data.synth.generate import SynthConfig, synthesize
     from genad_data.atomic_io import write_bytes, write_json
     from genad_data.convert.pipeline import ConvertConfig, convert
     from genad_data.drawing import encode_png
@@ -22,6 +21,7 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, seed: int) -> Non
     from genad_data.shards.inspect import format_report, inspect_shards
     from genad_data.shards.reader import Shards
     from genad_data.shards.show import keyframe_image
+    from genad_data.synth.generate import SynthConfig, synthesize
     from genad_data.synth.preview import keyframe_preview, write_preview
 
     data = out_dir / "nuscenes"

@@ -35,7 +35,12 @@ def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path
     from genad_data.shards.reader import ShardError
     from genad_eval.predictions import PredictionError
     from genad_eval.protocols import PROTOCOLS, headline_keys
-    from genad_eval.report import console_report, markdown_report, write_metrics_json, write_plots
+    from genad_eval.report import (
+        console_report,
+        markdown_report,
+        write_metrics_json,
+        write_plots,
+    )
     from genad_eval.score import score_file
 
     names = list(PROTOCOLS) if protocol == "all" else [protocol]

@@ -44,7 +44,7 @@ class Targets:
     ego_future_xy: torch.Tensor
     ego_future_mask: torch.Tensor
 
-    def to(self, device: torch.device | str) -> "Targets":
+    def to(self, device: torch.device | str) -> Targets:
         def move(value):
             if isinstance(value, list):
                 return [v.to(device) for v in value]
@@ -97,7 +97,7 @@ class Batch:
     def num_frames(self) -> int:
         return self.images.shape[1]
 
-    def to(self, device: torch.device | str) -> "Batch":
+    def to(self, device: torch.device | str) -> Batch:
         return Batch(
             images=self.images.to(device), ego2img=self.ego2img.to(device), ego_motion=self.ego_motion.to(device),
             prev_valid=self.prev_valid.to(device), command=self.command.to(device),

@@ -177,7 +177,7 @@ class GenADConfig:
         if self.dim % self.bev.heads or self.dim % self.detection.heads or self.dim % self.interaction.heads:
             raise ValueError(f"dim {self.dim} must be divisible by every attention head count")
 
-    def replace(self, **changes) -> "GenADConfig":
+    def replace(self, **changes) -> GenADConfig:
         """A copy with top-level fields replaced; nested ones via e.g. ``trajectory=dataclasses.replace(...)``."""
         return dataclasses.replace(self, **changes)
 
@@ -185,7 +185,7 @@ class GenADConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "GenADConfig":
+    def from_dict(cls, data: dict) -> GenADConfig:
         nested = {"geometry": GeometryConfig, "backbone": BackboneConfig, "bev": BEVEncoderConfig,
                   "detection": DetectionConfig, "map": MapConfig, "interaction": InteractionConfig,
                   "trajectory": TrajectoryConfig, "loss": LossConfig}

@@ -12,12 +12,11 @@ import torch
 from torch import nn
 
 from genad_model.box_coding import CODE_DIM
+from genad_model.branches import classification_branch, regression_branch
 from genad_model.config import GenADConfig
 from genad_model.perception_decoder import (
     PerceptionDecoderLayer,
     check_bev,
-    classification_branch,
-    regression_branch,
 )
 from genad_model.transformer import inverse_sigmoid
 

@@ -1,4 +1,4 @@
-"""The decoder layer shared by the agent (detection) and map decoders, their prediction branches, and the
+"""The decoder layer shared by the agent (detection) and map decoders, and the
 mapping between metres and normalised BEV coordinates.
 
 Normalised BEV coordinates (ego frame): x̂ = (x − x0)/(x1 − x0), ŷ = (y − y0)/(y1 − y0) over
@@ -14,8 +14,6 @@ from genad_model.config import GeometryConfig
 from genad_model.deformable_attention import DeformableAttention
 from genad_model.transformer import AttentionBlock, FeedForward
 
-CLS_BIAS_INIT = -4.595   # logit of the prior probability 0.01
-
 
 def normalise_xy(xy_m: torch.Tensor, geometry: GeometryConfig) -> torch.Tensor:
     """(..., 2) ego-frame (x, y) metres → (..., 2) normalised (x̂, ŷ)."""
@@ -29,21 +27,6 @@ def denormalise_xy(xy_hat: torch.Tensor, geometry: GeometryConfig) -> torch.Tens
     lo = xy_hat.new_tensor([geometry.x_range_m[0], geometry.y_range_m[0]])
     hi = xy_hat.new_tensor([geometry.x_range_m[1], geometry.y_range_m[1]])
     return lo + xy_hat * (hi - lo)
-
-
-def classification_branch(dim: int, num_classes: int) -> nn.Sequential:
-    """[Linear, LayerNorm, ReLU] × 2 → Linear(dim, num_classes), final bias at the 0.01 prior."""
-    branch = nn.Sequential(nn.Linear(dim, dim), nn.LayerNorm(dim), nn.ReLU(inplace=True),
-                           nn.Linear(dim, dim), nn.LayerNorm(dim), nn.ReLU(inplace=True),
-                           nn.Linear(dim, num_classes))
-    nn.init.constant_(branch[-1].bias, CLS_BIAS_INIT)
-    return branch
-
-
-def regression_branch(dim: int, out_dim: int) -> nn.Sequential:
-    """[Linear, ReLU] × 2 → Linear(dim, out_dim)."""
-    return nn.Sequential(nn.Linear(dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim), nn.ReLU(inplace=True),
-                         nn.Linear(dim, out_dim))
 
 
 class PerceptionDecoderLayer(nn.Module):

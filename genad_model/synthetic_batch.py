@@ -22,8 +22,8 @@ DT_S = 0.5
 def camera_matrices(image_hw: tuple[int, int]) -> torch.Tensor:
     """(6, 4, 4) ego → pixel matrices of the nominal rig for a network input of ``image_hw`` (H, W), keeping the
     rig's 16:9 aspect: the image is scaled to the input width and padded at the bottom."""
-    h, w = image_hw
-    rig = nuscenes_rig(w, int(round(w * 9 / 16)))
+    w = image_hw[1]
+    rig = nuscenes_rig(w, round(w * 9 / 16))
     return torch.tensor(np.stack([rig_ego2img(rig.cameras[i]) for i in range(NUM_CAMERAS)]), dtype=torch.float32)
 
 

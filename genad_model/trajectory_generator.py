@@ -20,9 +20,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from genad_model.branches import classification_branch, mlp
 from genad_model.config import GenADConfig
-
-MODE_BIAS = -4.595   # sigmoid⁻¹(0.01), the focal-loss prior of the classification heads
 
 
 @dataclass(frozen=True)
@@ -33,22 +32,6 @@ class TrajectoryOutput:
     agent_offsets: torch.Tensor
     agent_mode_logits: torch.Tensor
     ego_offsets: torch.Tensor
-
-
-def _mlp(sizes: list[int]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
-
-
-def _classifier(in_dim: int, width: int) -> nn.Sequential:
-    head = nn.Sequential(nn.Linear(in_dim, width), nn.LayerNorm(width), nn.ReLU(inplace=True),
-                         nn.Linear(width, width), nn.LayerNorm(width), nn.ReLU(inplace=True), nn.Linear(width, 1))
-    nn.init.constant_(head[-1].bias, MODE_BIAS)
-    return head
 
 
 class TrajectoryGenerator(nn.Module):
@@ -68,21 +51,21 @@ class TrajectoryGenerator(nn.Module):
             if not self.uses_latent:
                 self.state_to_input = nn.Linear(s, t.latent_dim)
             self.gru = nn.GRU(t.latent_dim, t.gru_hidden, num_layers=t.gru_layers, batch_first=True)
-            self.future_mlp = _mlp([t.gru_hidden, config.dim, s, s])
-            self.agent_decoder = _mlp([2 * s, hidden, hidden, 2])
-            self.ego_decoder = _mlp([2 * s, hidden, hidden, self.ego_modes * 2])
-            self.mode_classifier = _classifier((self.steps + 1) * s, s)
+            self.future_mlp = mlp([t.gru_hidden, config.dim, s, s])
+            self.agent_decoder = mlp([2 * s, hidden, hidden, 2])
+            self.ego_decoder = mlp([2 * s, hidden, hidden, self.ego_modes * 2])
+            self.mode_classifier = classification_branch((self.steps + 1) * s, 1, width=s)
         else:
             in_dim = s + (t.latent_dim if self.uses_latent else 0)
-            self.agent_decoder = _mlp([in_dim, hidden, hidden, self.steps * 2])
-            self.ego_decoder = _mlp([in_dim, hidden, hidden, self.ego_modes * self.steps * 2])
-            self.mode_classifier = _classifier(in_dim, s)
+            self.agent_decoder = mlp([in_dim, hidden, hidden, self.steps * 2])
+            self.ego_decoder = mlp([in_dim, hidden, hidden, self.ego_modes * self.steps * 2])
+            self.mode_classifier = classification_branch(in_dim, 1, width=s)
 
     def forward(self, state: torch.Tensor, z: torch.Tensor | None) -> TrajectoryOutput:
         """state (B, N, 2D), N = A·M + 1; z (B, N, latent), (B, 1, latent) or None (required iff the prior is on)."""
         if state.dim() != 3 or state.shape[-1] != self.state_dim or (state.shape[1] - 1) % self.modes:
             raise ValueError(f"state must be (B, A·{self.modes} + 1, {self.state_dim}), got {tuple(state.shape)}")
-        b, n, s = state.shape
+        b, n = state.shape[:2]
         if self.uses_latent:
             if z is None or z.dim() != 3 or z.shape[0] != b or z.shape[1] not in (1, n) or z.shape[2] != self.latent_dim:
                 got = None if z is None else tuple(z.shape)
@@ -91,7 +74,7 @@ class TrajectoryGenerator(nn.Module):
         elif z is not None:
             raise ValueError("z must be None when trajectory.trajectory_prior is off")
         a = (n - 1) // self.modes
-        agent_state, ego_state = state[:, :-1], state[:, -1]
+        agent_state = state[:, :-1]
         if self.latent_generation:
             future = self._future_states(state, z)                                        # (B, N, T, S)
             per_step = torch.cat([state[:, :, None].expand(-1, -1, self.steps, -1), future], dim=-1)

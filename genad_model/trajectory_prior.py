@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from genad_model.branches import mlp
 from genad_model.config import GenADConfig
 from genad_model.future_labels import future_label_dim
 
@@ -38,9 +39,7 @@ class GaussianEncoder(nn.Module):
 
     def __init__(self, channels: int, latent: int, pooled: bool, log_sigma_clamp: float) -> None:
         super().__init__()
-        self.features = nn.Sequential(nn.Linear(channels, 2 * channels), nn.ReLU(inplace=True),
-                                      nn.Linear(2 * channels, 2 * channels), nn.ReLU(inplace=True),
-                                      nn.Linear(2 * channels, channels // 2))
+        self.features = mlp([channels, 2 * channels, 2 * channels, channels // 2])
         self.head = nn.Linear(channels // 2, 2 * latent)
         self.pooled = pooled
         self.log_sigma_clamp = log_sigma_clamp

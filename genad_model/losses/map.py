@@ -14,8 +14,8 @@ import torch.nn.functional as F
 from genad_model.batch import Targets
 from genad_model.config import GenADConfig
 from genad_model.losses.detection import check_targets, layer_prefix
-from genad_model.losses.reduction import average_factor
 from genad_model.losses.focal import one_hot_targets, sigmoid_focal_loss
+from genad_model.losses.reduction import average_factor
 from genad_model.map_head import MapOutput
 from genad_model.matching import map_orderings, match_map
 from genad_model.perception_decoder import normalise_xy

@@ -4,7 +4,14 @@ import json
 
 import pytest
 
-from genad_model.config import GenADConfig, TrajectoryConfig, official, paper, preset, tiny
+from genad_model.config import (
+    GenADConfig,
+    TrajectoryConfig,
+    official,
+    paper,
+    preset,
+    tiny,
+)
 
 
 def test_presets_differ_where_the_issue_says():

@@ -4,7 +4,12 @@ import dataclasses
 import pytest
 import torch
 
-from genad_model.config import BackboneConfig, GeometryConfig, InteractionConfig, TrajectoryConfig, official, paper, tiny
+from genad_model.config import (
+    BackboneConfig,
+    official,
+    paper,
+    tiny,
+)
 from genad_model.model import GenAD, count_parameters
 from genad_model.synthetic_batch import synthetic_batch
 

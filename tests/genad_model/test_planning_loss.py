@@ -7,7 +7,12 @@ import torch
 
 from genad_model.batch import Targets
 from genad_model.config import tiny
-from genad_model.losses.planning import boundary_terms, collision_terms, direction_terms, planning_loss
+from genad_model.losses.planning import (
+    boundary_terms,
+    collision_terms,
+    direction_terms,
+    planning_loss,
+)
 from genad_model.trajectory_generator import TrajectoryOutput
 
 STEPS = 6

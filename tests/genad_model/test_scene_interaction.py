@@ -7,7 +7,12 @@ import pytest
 import torch
 
 from genad_model.config import GenADConfig, official, tiny
-from genad_model.scene_interaction import LaneNet, MapCrossAttentionLayer, SceneInteraction, ego_agent_mask
+from genad_model.scene_interaction import (
+    LaneNet,
+    MapCrossAttentionLayer,
+    SceneInteraction,
+    ego_agent_mask,
+)
 
 AGENTS = 5
 
