@@ -557,16 +557,21 @@ def _agents_fast(value: list, tables: _Tables) -> _Packed | None:
             traj.reshape(k * m, NUM_STEPS, 2), traj_scores)
 
 
+def _check_objects(value, where: str, what: str, fields: tuple[str, ...]) -> None:
+    """``value`` is a list of objects that each carry ``fields``; else the error naming the item and the field."""
+    if not isinstance(value, list):
+        raise PredictionError(f"{where}: expected a list of {what}")
+    for i, item in enumerate(value):
+        if not isinstance(item, dict):
+            raise PredictionError(f"{where}[{i}]: expected an object")
+        for f in fields:
+            if f not in item:
+                raise PredictionError(f"{where}[{i}].{f}: missing")
+
+
 def _agents_exact(value, where: str, tables: _Tables) -> _Packed:
     """The packed agents, checked agent by agent (the messages name the agent and the field)."""
-    if not isinstance(value, list):
-        raise PredictionError(f"{where}: expected a list of agents")
-    for i, a in enumerate(value):
-        if not isinstance(a, dict):
-            raise PredictionError(f"{where}[{i}]: expected an object")
-        for f in _AGENT_FIELDS:
-            if f not in a:
-                raise PredictionError(f"{where}[{i}].{f}: missing")
+    _check_objects(value, where, "agents", _AGENT_FIELDS)
     k = len(value)
     center = _array([a["center"] for a in value], (k, 3), f"{where}[*].center") if k else np.zeros((0, 3))
     size = _array([a["size"] for a in value], (k, 3), f"{where}[*].size") if k else np.zeros((0, 3))
@@ -659,17 +664,11 @@ def _map_fast(value: list, tables: _Tables) -> _Packed | None:
 
 def _map_exact(value, where: str, tables: _Tables) -> _Packed:
     """The packed map elements, checked element by element (the messages name the element and the field)."""
-    if not isinstance(value, list):
-        raise PredictionError(f"{where}: expected a list of map elements")
+    _check_objects(value, where, "map elements", _MAP_FIELDS)
     label = np.empty(len(value), dtype=np.int64)
     score = np.empty(len(value))
     points = []
     for i, e in enumerate(value):
-        if not isinstance(e, dict):
-            raise PredictionError(f"{where}[{i}]: expected an object")
-        for f in _MAP_FIELDS:
-            if f not in e:
-                raise PredictionError(f"{where}[{i}].{f}: missing")
         if not _hashable(e["label"]) or e["label"] not in tables.map_labels:
             raise PredictionError(f"{where}[{i}].label: unknown label {e['label']!r}")
         label[i] = tables.map_labels[e["label"]]
