@@ -155,3 +155,31 @@ def write_plots(folder: Path, report: dict, headlines: dict[str, tuple[str, str]
             ax.legend(fontsize=7)
             save(fig, f"{name}_{part}_pr.png")
     return written
+
+
+def comparison_table(reports: dict[str, dict], protocols) -> str:
+    """A Markdown table of several methods' reports: per protocol, L2 (m) and collision (%) at 1/2/3 s in the
+    protocol's own convention, then detection mAP, map mAP and car EPA where the method submitted them."""
+    from genad_eval.protocols import headline_keys
+
+    heads = headline_keys(list(protocols))
+    lines = ["| protocol | method | L2 1s | 2s | 3s | Col. 1s | 2s | 3s | det mAP | map mAP | EPA car |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def cell(v, pct=False):
+        if v is None or (isinstance(v, float) and np.isnan(v)):
+            return "–"
+        return f"{100 * v:.2f}" if pct else f"{v:.3f}" if not pct else ""
+
+    for name, (l2_key, col_key) in heads.items():
+        for method, report in reports.items():
+            sec = report.get(name, {})
+            plan = sec.get("planning", {})
+            l2 = [cell(plan.get(f"{l2_key}_{h}")) for h in ("1s", "2s", "3s")]
+            col = [cell(plan.get(f"{col_key}_{h}"), pct=True) for h in ("1s", "2s", "3s")]
+            det = cell(sec["detection"]["map"]) if "detection" in sec else "–"
+            mp = cell(sec["map"].get("map.mean")) if "map" in sec else "–"
+            epa = cell(sec["motion"].get("car", {}).get("epa")) if "motion" in sec else "–"
+            lines.append(f"| {name} ({l2_key[3:]}, {col_key[10:]}) | {method} | " + " | ".join(l2 + col)
+                         + f" | {det} | {mp} | {epa} |")
+    return "\n".join(lines)
