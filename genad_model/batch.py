@@ -2,7 +2,8 @@
 
 Frames and units: every geometric quantity is in the **current keyframe's ego frame** (x forward, y left,
 z up, origin at the rear axle on the ground), metres, radians, m/s — except ``ego2img``, which maps each
-frame's own ego frame to that frame's image pixels, and ``ego_motion``, which relates consecutive frames.
+frame's own ego frame to that frame's image pixels, ``ego_state``, each frame's kinematics in its own ego frame,
+and ``ego_motion``, which relates consecutive frames.
 Shapes use B batch, F frames (previous keyframes oldest first, the current keyframe last), C = 6 cameras
 (VAD order, ``genad_data.classes.CAMERA_CHANNELS``), N_i boxes and V_i map elements of sample i.
 
@@ -16,6 +17,7 @@ from dataclasses import dataclass, fields
 import torch
 
 NUM_CAMERAS = 6
+EGO_STATE_DIM = 5   # vx, vy (m/s), ax, ay (m/s²), yaw rate (rad/s)
 
 
 @dataclass(frozen=True)
@@ -64,8 +66,9 @@ class Batch:
     - ``prev_valid``: (B, F) bool — frame f has a previous frame in the same scene (row 0 is False); where
       False, the temporal self-attention of frame f starts without a previous BEV.
     - ``command``: (B,) long — 0 right, 1 left, 2 straight (``genad_data.shards.schema.COMMANDS``).
-    - ``ego_state``: (B, 5) float or None — (vx, vy) m/s, (ax, ay) m/s², yaw rate rad/s of the current frame;
-      used only when ``BEVEncoderConfig.use_ego_status``.
+    - ``ego_state``: (B, F, 5) float or None — one row per frame, history frames included: (vx, vy) m/s,
+      (ax, ay) m/s², yaw rate rad/s, each in that frame's **own** ego frame; used (and then required) only when
+      ``BEVEncoderConfig.use_ego_status``.
     - ``targets``: the training targets or None at inference.
     """
 
@@ -86,8 +89,9 @@ class Batch:
             got = tuple(getattr(self, name).shape)
             if got != shape:
                 raise ValueError(f"{name} must have shape {shape} for images {tuple(self.images.shape)}, got {got}")
-        if self.ego_state is not None and tuple(self.ego_state.shape) != (b, 5):
-            raise ValueError(f"ego_state must have shape ({b}, 5), got {tuple(self.ego_state.shape)}")
+        if self.ego_state is not None and tuple(self.ego_state.shape) != (b, f, EGO_STATE_DIM):
+            raise ValueError(f"ego_state must have shape ({b}, {f}, {EGO_STATE_DIM}) (B, F, vx vy ax ay yaw rate) "
+                             f"for images {tuple(self.images.shape)}, got {tuple(self.ego_state.shape)}")
 
     @property
     def batch_size(self) -> int:

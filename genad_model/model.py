@@ -99,24 +99,24 @@ class GenAD(nn.Module):
         return features.view(b, c, *features.shape[1:])
 
     def encode_bev(self, batch: Batch) -> torch.Tensor:
-        """The current frame's BEV (B, bev_h·bev_w, D); previous frames run without gradients in eval mode."""
+        """The current frame's BEV (B, bev_h·bev_w, D); previous frames run without gradients in eval mode.
+
+        Every frame f sees its own ego state ``batch.ego_state[:, f]`` (when ``bev.use_ego_status``)."""
         prev_bev = None
         frames = batch.num_frames
+        state = batch.ego_state
         if frames > 1:
             was_training = self.training
             self.eval()
             with torch.no_grad():
-                # The ego state of earlier frames is not in the batch; they see zeros (only the current frame's
-                # state is injected when use_ego_status is on).
-                zeros = None if batch.ego_state is None else torch.zeros_like(batch.ego_state)
                 for f in range(frames - 1):
                     features = self.image_features(batch.images[:, f])
                     prev_bev = self.bev_encoder(features, batch.ego2img[:, f], prev_bev, batch.prev_valid[:, f],
-                                                batch.ego_motion[:, f], zeros)
+                                                batch.ego_motion[:, f], None if state is None else state[:, f])
             self.train(was_training)
         features = self.image_features(batch.images[:, -1])
         return self.bev_encoder(features, batch.ego2img[:, -1], prev_bev, batch.prev_valid[:, -1],
-                                batch.ego_motion[:, -1], batch.ego_state)
+                                batch.ego_motion[:, -1], None if state is None else state[:, -1])
 
     def forward(self, batch: Batch, generator: torch.Generator | None = None) -> GenADOutput:
         """Run the network; with ``batch.targets`` also every loss. ``generator`` seeds prior sampling at

@@ -2,7 +2,8 @@
 
 Cameras use the nominal nuScenes rig (``genad_data.synth.rig``) scaled to the network input; boxes move at
 constant velocity; the map is a few straight and curved polylines; the ego drives at constant speed along
-a gentle arc, and the command follows VAD's rule on the final lateral offset (±2 m).
+a gentle arc (every frame's ego state (vx, vy, ax, ay, yaw rate) is that uniform circular motion in its own ego
+frame), and the command follows VAD's rule on the final lateral offset (±2 m).
 """
 from __future__ import annotations
 
@@ -50,7 +51,11 @@ def synthetic_batch(config: GenADConfig, batch_size: int = 1, seed: int = 0, box
     command = torch.full((batch_size,), 2, dtype=torch.long)
     command[lateral <= -2.0] = 0
     command[lateral >= 2.0] = 1
-    ego_state = torch.stack([speed, torch.zeros(batch_size), torch.zeros(batch_size), torch.zeros(batch_size), yaw_rate], -1)
+    # Uniform circular motion, the same in every frame's own ego frame: forward speed, no lateral slip, no
+    # longitudinal acceleration, centripetal (lateral) acceleration v·ω, yaw rate ω.
+    zeros = torch.zeros(batch_size)
+    ego_state = torch.stack([speed, zeros, zeros, speed * yaw_rate, yaw_rate], -1)
+    ego_state = ego_state[:, None].expand(-1, frames, -1).clone()
     targets = None
     if with_targets:
         targets = Targets(*_targets(config, batch_size, boxes, map_elements, g),

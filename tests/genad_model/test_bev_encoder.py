@@ -159,7 +159,7 @@ def _inputs(config, b, seed):
     h, w = geo.image_hw[0] // 16, geo.image_hw[1] // 16
     features = torch.randn(b, 6, config.dim, h, w, generator=g)
     prev = torch.randn(b, geo.bev_h * geo.bev_w, config.dim, generator=g)
-    return features, batch.ego2img[:, -1], prev, batch.ego_motion[:, -1], batch.ego_state
+    return features, batch.ego2img[:, -1], prev, batch.ego_motion[:, -1], batch.ego_state[:, -1]
 
 
 def test_output_shape_with_and_without_previous_bev():

@@ -177,3 +177,28 @@ def test_paper_forward_and_backward_at_batch_1():
     _check_shapes(config, out, 1)
     out.loss.backward()
     assert model.generator is not None
+
+
+def _with_ego_status(config):
+    return dataclasses.replace(config, bev=dataclasses.replace(config.bev, use_ego_status=True))
+
+
+def test_every_frame_sees_its_own_ego_state():
+    torch.manual_seed(0)
+    config = _with_ego_status(tiny())
+    model = GenAD(config).eval()
+    batch = synthetic_batch(config, batch_size=2, seed=7, with_targets=False)
+    g = torch.Generator().manual_seed(7)
+    batch = dataclasses.replace(batch, ego_state=torch.randn(batch.ego_state.shape, generator=g))
+    with torch.no_grad():
+        got = model.encode_bev(batch)
+        # the same recurrence written out: frame f's features, geometry, motion and its own state row
+        prev = None
+        for f in range(batch.num_frames):
+            prev = model.bev_encoder(model.image_features(batch.images[:, f]), batch.ego2img[:, f], prev,
+                                     batch.prev_valid[:, f], batch.ego_motion[:, f], batch.ego_state[:, f])
+        oldest_zeroed = batch.ego_state.clone()
+        oldest_zeroed[:, 0] = 0.0
+        changed = model.encode_bev(dataclasses.replace(batch, ego_state=oldest_zeroed))
+    torch.testing.assert_close(got, prev, rtol=0, atol=1e-5)
+    assert not torch.allclose(got, changed, atol=1e-4)             # the oldest frame's state reaches the output
