@@ -18,6 +18,8 @@ Everything is in the current keyframe's ego frame, metres.
 """
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -101,19 +103,18 @@ class GenAD(nn.Module):
     def encode_bev(self, batch: Batch) -> torch.Tensor:
         """The current frame's BEV (B, bev_h·bev_w, D); previous frames run without gradients in eval mode.
 
-        Every frame f sees its own ego state ``batch.ego_state[:, f]`` (when ``bev.use_ego_status``)."""
+        Every frame f sees its own ego state ``batch.ego_state[:, f]`` (when ``bev.use_ego_status``). The history
+        pass switches every submodule to eval and afterwards restores each one's own ``training`` flag, so a
+        submodule the caller put in eval (e.g. a frozen backbone) stays in eval."""
         prev_bev = None
         frames = batch.num_frames
         state = batch.ego_state
         if frames > 1:
-            was_training = self.training
-            self.eval()
-            with torch.no_grad():
+            with _eval_mode(self), torch.no_grad():
                 for f in range(frames - 1):
                     features = self.image_features(batch.images[:, f])
                     prev_bev = self.bev_encoder(features, batch.ego2img[:, f], prev_bev, batch.prev_valid[:, f],
                                                 batch.ego_motion[:, f], None if state is None else state[:, f])
-            self.train(was_training)
         features = self.image_features(batch.images[:, -1])
         return self.bev_encoder(features, batch.ego2img[:, -1], prev_bev, batch.prev_valid[:, -1],
                                 batch.ego_motion[:, -1], None if state is None else state[:, -1])
@@ -156,6 +157,18 @@ class GenAD(nn.Module):
         commanded = trajectory.ego_offsets[torch.arange(batch.batch_size, device=bev.device), batch.command]
         return GenADOutput(bev=bev, detection=detection, map=map_out, instance_state=state, prior=prior,
                            trajectory=trajectory, plan_xy=commanded.cumsum(dim=1), losses=losses)
+
+
+@contextmanager
+def _eval_mode(module: nn.Module) -> Iterator[None]:
+    """Every submodule of ``module`` in eval mode inside the block; each one's ``training`` flag restored after."""
+    flags = [(m, m.training) for m in module.modules()]
+    module.eval()
+    try:
+        yield
+    finally:
+        for m, flag in flags:
+            m.training = flag
 
 
 def count_parameters(module: nn.Module, trainable_only: bool = False) -> int:

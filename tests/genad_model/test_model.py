@@ -202,3 +202,19 @@ def test_every_frame_sees_its_own_ego_state():
         changed = model.encode_bev(dataclasses.replace(batch, ego_state=oldest_zeroed))
     torch.testing.assert_close(got, prev, rtol=0, atol=1e-5)
     assert not torch.allclose(got, changed, atol=1e-4)             # the oldest frame's state reaches the output
+
+
+def test_the_history_pass_restores_each_submodule_training_flag():
+    torch.manual_seed(0)
+    config = dataclasses.replace(tiny(), history_frames=1)
+    model = GenAD(config).train()
+    model.backbone.eval()                       # e.g. a trainer freezing the backbone's BatchNorm statistics
+    before = {name: m.training for name, m in model.named_modules()}
+    assert not before["backbone"] and before["bev_encoder"] and before[""]
+    seen = []
+    hook = model.bev_encoder.register_forward_pre_hook(lambda m, args: seen.append(m.training))
+    with torch.no_grad():
+        model(synthetic_batch(config, batch_size=1, seed=8, with_targets=False))
+    hook.remove()
+    assert seen == [False, True]                # history frame in eval, the current frame in train
+    assert {name: m.training for name, m in model.named_modules()} == before
