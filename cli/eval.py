@@ -17,8 +17,9 @@ def main() -> None:
 
 @main.command()
 @click.argument("predictions", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--gt", "gt_path", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
-              help="The shards folder (genad-data convert output).")
+@click.option("--gt", "gt_path", type=click.Path(exists=True, file_okay=False, path_type=Path),
+              help="The shards folder (genad-data convert output) [default: the one named by the predictions' "
+                   "meta.shards, if its manifest is unchanged].")
 @click.option("--split", default="val", show_default=True, type=click.Choice(["train", "val", "test", "all"]))
 @click.option("--protocol", default="genad", show_default=True, type=click.Choice(PROTOCOL_CHOICES),
               help="Which published evaluation to reproduce (all: every one).")
@@ -28,8 +29,8 @@ def main() -> None:
 @click.option("--allow-partial", is_flag=True, help="Score the samples present and report how many are missing.")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Processes reading predictions.json and computing map AP [default: the CPU count, at most 8].")
-def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path: Path | None, md_path: Path | None,
-          plots_dir: Path | None, allow_partial: bool, workers: int) -> None:
+def score(predictions: Path, gt_path: Path | None, split: str, protocol: str, json_path: Path | None,
+          md_path: Path | None, plots_dir: Path | None, allow_partial: bool, workers: int) -> None:
     """Score PREDICTIONS (predictions.json) against the ground truth in the shards."""
     from genad_data.atomic_io import write_bytes
     from genad_data.shards.reader import ShardError
@@ -41,12 +42,15 @@ def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path
         write_metrics_json,
         write_plots,
     )
-    from genad_eval.score import score_file
+    from genad_eval.score import score_file, shards_from_meta
 
     names = list(PROTOCOLS) if protocol == "all" else [protocol]
     if workers is None:
         workers = min(os.cpu_count() or 1, 8)
     try:
+        if gt_path is None:
+            gt_path = shards_from_meta(predictions)
+            click.echo(f"shards: {gt_path} (meta.shards of {predictions})", err=True)
         report = score_file(predictions, gt_path, split=split, protocols=names, allow_partial=allow_partial,
                             workers=workers)
     except (PredictionError, ShardError) as exc:
@@ -75,26 +79,16 @@ def score(predictions: Path, gt_path: Path, split: str, protocol: str, json_path
 @click.option("--seed", default=0, show_default=True)
 def baseline(name: str, gt_path: Path, out_path: Path, split: str, frame: str, seed: int) -> None:
     """Write the predictions of a reference method: stationary, constant-velocity, ego-mlp or oracle."""
-    from genad_data.atomic_io import write_json
     from genad_data.shards.reader import ShardError
-    from genad_eval import baselines
-    from genad_eval.ground_truth import load_ground_truth
+    from genad_eval.baselines import write_baseline
+    from genad_eval.predictions import PredictionError
 
     try:
-        gt = load_ground_truth(gt_path, split)
-        if name == "ego-mlp":
-            train = load_ground_truth(gt_path, "train")
-            if not train:
-                raise ShardError(f"{gt_path}: no train split to fit the ego-MLP on")
-            doc = baselines.ego_mlp(train, gt, frame, seed)
-        else:
-            doc = {"stationary": baselines.stationary, "constant-velocity": baselines.constant_velocity,
-                   "oracle": baselines.oracle}[name](gt, frame)
-    except ShardError as exc:
+        n = write_baseline(name, gt_path, out_path, split=split, frame=frame, seed=seed)
+    except (PredictionError, ShardError) as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
-    write_json(out_path, doc)
-    click.echo(f"wrote {out_path}: {name}, {len(doc['results'])} samples, {frame} frame")
+    click.echo(f"wrote {out_path}: {name}, {n} samples, {frame} frame")
 
 
 if __name__ == "__main__":

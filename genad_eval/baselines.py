@@ -8,9 +8,13 @@
 * ``oracle``: copies the ground truth the evaluation scores: the plan, the boxes of the detection classes
   with at least one LiDAR or radar point (with their futures), and the map cut to the 60 m × 30 m patch; its
   scores are perfect except where a protocol's own quirk prevents it (docs/evaluation.md lists them).
+
+Each function returns the document as dicts; ``write_baseline`` predicts on a split of the shards and writes
+it through genad_eval.prediction_writer (full precision, ``meta.shards`` naming the shards).
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Final
 
 import numpy as np
@@ -19,7 +23,8 @@ from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
 from genad_eval import map_ap
 from genad_eval.frames import eval_from_ego, gt_plan_path, points_to, yaws_to
 from genad_eval.map_ap import clip_gt_map
-from genad_eval.ground_truth import SampleGT
+from genad_eval.ground_truth import SampleGT, load_ground_truth
+from genad_eval.prediction_writer import shards_meta, write_predictions
 from genad_eval.predictions import FORMAT, VERSION
 
 BASELINES: Final[tuple[str, ...]] = ("stationary", "constant-velocity", "ego-mlp", "oracle")
@@ -136,3 +141,26 @@ def ego_mlp(train: dict[str, SampleGT], gt: dict[str, SampleGT], frame: str = "e
         paths = net((x - mean) / std).view(-1, 6, 2).double().numpy()
     results = {t: {"plan": _path_in_frame(gt[t], p, frame).tolist()} for t, p in zip(tokens, paths)}
     return _document("ego-mlp", frame, results, uses_ego_status=True)
+
+
+# ---------------------------------------------------------------------------------------------- writing
+
+def write_baseline(name: str, shards_path: Path | str, out_path: Path | str, split: str = "val",
+                   frame: str = "ego", seed: int = 0) -> int:
+    """Predict the samples of ``split`` of the shards with baseline ``name`` (one of BASELINES; ego-mlp trains
+    on the train split) and write them to ``out_path`` at full precision, with ``meta.shards`` naming the
+    shards; returns the number of samples written. ShardError when there is no train split for ego-mlp."""
+    from genad_data.shards.reader import ShardError
+
+    if name not in BASELINES:
+        raise ValueError(f"unknown baseline {name!r} (expected one of {', '.join(BASELINES)})")
+    gt = load_ground_truth(shards_path, split)
+    if name == "ego-mlp":
+        train = load_ground_truth(shards_path, "train")
+        if not train:
+            raise ShardError(f"{shards_path}: no train split to fit the ego-MLP on")
+        doc = ego_mlp(train, gt, frame, seed)
+    else:
+        doc = {"stationary": stationary, "constant-velocity": constant_velocity, "oracle": oracle}[name](gt, frame)
+    write_predictions(out_path, {**doc["meta"], "shards": shards_meta(shards_path)}, doc["results"])
+    return len(doc["results"])

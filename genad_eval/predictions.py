@@ -24,6 +24,9 @@ VERSION = 1
 FRAMES = ("ego", "lidar")
 NUM_STEPS = 6
 SECTIONS = ("plan", "agents", "map")
+#: Optional meta entry naming the shards the predictions were made from: {"path": "<as given>",
+#: "manifest_sha256": "<hex of manifest.json's bytes>"} (``genad-eval score`` without ``--gt`` uses it).
+META_SHARDS = "shards"
 
 
 class PredictionError(ValueError):

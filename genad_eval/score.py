@@ -7,7 +7,7 @@ from typing import Sequence
 
 from genad_eval import detection, map_ap, motion, planning
 from genad_eval.ground_truth import SampleGT, load_ground_truth
-from genad_eval.predictions import SECTIONS, Predictions, load_predictions
+from genad_eval.predictions import SECTIONS, PredictionError, Predictions, load_predictions
 from genad_eval.protocols import PROTOCOLS
 
 
@@ -68,15 +68,78 @@ def _map_with_curves(pairs, frame: str, settings, workers: int) -> dict:
     return {**ev.metrics, "_pr_curves": curves}
 
 
-def score_file(predictions_path: Path, gt_path: Path, split: str = "val", protocols: Sequence[str] = ("genad",),
-               allow_partial: bool = False, workers: int = 1) -> dict:
+def score_file(predictions_path: Path | str, gt_path: Path | str | None = None, split: str = "val",
+               protocols: Sequence[str] = ("genad",), allow_partial: bool = False, workers: int = 1) -> dict:
     """Validate ``predictions_path`` against the shards' tokens, load the ground truth of ``split`` and score;
-    ``workers`` processes read the predictions and compute map AP."""
+    ``workers`` processes read the predictions and compute map AP. ``gt_path`` None: the shards named by the
+    predictions' ``meta.shards`` (``shards_from_meta``)."""
     from genad_data.shards.reader import Shards
 
+    if gt_path is None:
+        gt_path = shards_from_meta(predictions_path)
     shards = Shards.open(gt_path)
     known = set(shards.read(columns=["sample_token"]).column("sample_token").to_pylist())
     gt = load_ground_truth(gt_path, split)
     predictions, info = load_predictions(predictions_path, known, set(gt), allow_partial=allow_partial,
                                          workers=workers)
     return score(predictions, gt, protocols, info, workers=workers)
+
+
+def shards_from_meta(predictions_path: Path | str) -> Path:
+    """The shards folder named by ``meta.shards`` of a predictions file: its ``path`` (a relative one against
+    the current directory, then against the predictions file's folder) whose ``manifest.json`` has the SHA-256
+    ``manifest_sha256``. PredictionError (ending in "pass --gt") when the entry is absent, no such folder
+    exists or its manifest differs; ShardError when the folder's shards cannot be opened."""
+    from genad_data.shards.reader import MANIFEST, Shards
+    from genad_eval.prediction_writer import read_shards_meta
+
+    path = Path(predictions_path)
+    found = read_shards_meta(read_meta(path), str(path))
+    if found is None:
+        raise PredictionError(f"{path}: meta has no 'shards' entry naming the shards it was made from; pass --gt")
+    given, digest = found
+    folder = Path(given)
+    candidates = [folder] if folder.is_absolute() else list(dict.fromkeys([folder, path.parent / folder]))
+    present = [c for c in candidates if (c / MANIFEST).is_file()]
+    if not present:
+        raise PredictionError(f"{path}: meta.shards.path {given!r}: no shards folder (manifest.json) at "
+                              f"{' or '.join(map(str, candidates))}; pass --gt")
+    actual = {c: Shards.open(c).manifest_sha256() for c in present}
+    for c in present:
+        if actual[c] == digest:
+            return c
+    c = present[0]
+    raise PredictionError(f"{path}: meta.shards.manifest_sha256 is {digest}, but {c / MANIFEST} has {actual[c]} "
+                          f"(the shards changed since the predictions were written); pass --gt to score against "
+                          f"them anyway")
+
+
+def read_meta(predictions_path: Path | str) -> dict:
+    """The ``meta`` of a predictions file, checked as the evaluator checks it (format, version, frame); read
+    from the bytes before ``results`` where the file has the writer's layout, else by parsing the whole file."""
+    from genad_eval import json_members
+    from genad_eval.predictions import _check_document, _loads
+
+    path = Path(predictions_path)
+    head = None
+    buf = json_members.open_map(path)
+    if buf is not None:
+        try:
+            found = json_members.read_head(buf)
+        finally:
+            buf.close()
+        if found is not None:
+            try:
+                head = _loads(found[0] + b"}}")
+            except ValueError:
+                head = None
+    if head is None:
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise PredictionError(f"{path}: no such file") from None
+        try:
+            head = _loads(data)
+        except ValueError as exc:
+            raise PredictionError(f"{path}: not a JSON file ({exc})") from None
+    return _check_document(path, head)[0]

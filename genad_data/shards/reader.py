@@ -8,6 +8,7 @@ typed per-keyframe records (numpy arrays shaped as the schema says).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -168,6 +169,11 @@ class Shards:
     @property
     def num_rows(self) -> int:
         return sum(e["rows"] for e in self.manifest["shards"])
+
+    def manifest_sha256(self) -> str:
+        """The SHA-256 (lowercase hex) of ``manifest.json``'s bytes: names this exact conversion (each shard's
+        own hash is in the manifest), e.g. in the ``shards`` entry of a predictions file's meta."""
+        return hashlib.sha256((self.root / MANIFEST).read_bytes()).hexdigest()
 
 
 def _split_filter(split: str | None):

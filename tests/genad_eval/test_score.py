@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,3 +102,66 @@ def test_score_cli_errors_and_partial(shards, tmp_path):
     (tmp_path / "bad.json").write_text("[1, 2")
     bad = runner.invoke(genad_eval, ["score", str(tmp_path / "bad.json"), "--gt", str(shards)])
     assert bad.exit_code == 2 and "not a JSON file" in bad.output
+
+
+def _metrics_without_timings(m: dict) -> dict:
+    return {k: v for k, v in m.items() if k != "meta"} | {"meta": {k: v for k, v in m["meta"].items() if k != "seconds"}}
+
+
+def test_score_without_gt_uses_the_shards_named_in_meta(shards, tmp_path, monkeypatch):
+    import hashlib
+
+    from genad_eval.prediction_writer import write_predictions
+
+    runner = CliRunner()
+    preds = tmp_path / "cv.json"
+    assert runner.invoke(genad_eval, ["baseline", "constant-velocity", "--gt", str(shards), "--out", str(preds),
+                                      "--split", "all"]).exit_code == 0
+    doc = json.loads(preds.read_text())
+    digest = hashlib.sha256((shards / "manifest.json").read_bytes()).hexdigest()
+    assert doc["meta"]["shards"] == {"path": str(shards), "manifest_sha256": digest}
+    with_gt, _ = _score(runner, shards, preds, tmp_path)
+
+    def score_without_gt(path, *extra):
+        metrics = tmp_path / "metrics_no_gt.json"
+        result = runner.invoke(genad_eval, ["score", str(path), "--split", "all", "--protocol", "all",
+                                            "--json", str(metrics), *extra])
+        return result, (json.loads(metrics.read_text()) if result.exit_code == 0 else None)
+
+    def rewrite(path, shards_entry):
+        write_predictions(path, {**doc["meta"], "shards": shards_entry}, doc["results"])
+
+    result, m = score_without_gt(preds)            # an absolute path
+    assert result.exit_code == 0, result.output
+    assert _metrics_without_timings(m) == _metrics_without_timings(with_gt)
+    # A relative path: against the current directory, then against the predictions file's folder.
+    for folder in ("run", "elsewhere"):
+        (tmp_path / folder).mkdir()
+        rewrite(tmp_path / folder / "rel.json", {"path": "data", "manifest_sha256": digest})
+    (tmp_path / "run" / "data").symlink_to(shards, target_is_directory=True)
+    monkeypatch.chdir(tmp_path / "run")             # found in the current directory
+    result, m = score_without_gt(tmp_path / "elsewhere" / "rel.json")
+    assert result.exit_code == 0 and _metrics_without_timings(m) == _metrics_without_timings(with_gt)
+    assert "shards: data (meta.shards of" in result.output
+    monkeypatch.chdir(tmp_path)                     # found next to the predictions file
+    result, m = score_without_gt(Path("run") / "rel.json")
+    assert result.exit_code == 0 and _metrics_without_timings(m) == _metrics_without_timings(with_gt)
+    assert f"shards: {Path('run') / 'data'} (meta.shards of" in result.output
+    # A changed manifest, a missing folder, no entry: clear errors; --gt still works and wins.
+    changed = tmp_path / "changed.json"
+    rewrite(changed, {"path": str(shards), "manifest_sha256": "0" * 64})
+    result, _ = score_without_gt(changed)
+    assert result.exit_code == 2
+    assert (f"{changed}: meta.shards.manifest_sha256 is {'0' * 64}, but {shards / 'manifest.json'} has {digest}"
+            in result.output and "pass --gt" in result.output)
+    assert _score(runner, shards, changed, tmp_path)[0]["meta"]["samples"] == 84
+    missing = tmp_path / "missing.json"
+    rewrite(missing, {"path": "nowhere", "manifest_sha256": digest})
+    result, _ = score_without_gt(missing)
+    assert result.exit_code == 2 and f"{missing}: meta.shards.path 'nowhere': no shards folder" in result.output
+    assert "pass --gt" in result.output
+    bare = tmp_path / "bare.json"
+    write_predictions(bare, {k: v for k, v in doc["meta"].items() if k != "shards"}, doc["results"])
+    result, _ = score_without_gt(bare)
+    assert result.exit_code == 2 and f"{bare}: meta has no 'shards' entry" in result.output
+    assert "pass --gt" in result.output
