@@ -61,10 +61,13 @@ class Batch:
     - ``images``: (B, F, C, 3, H, W) float — normalised RGB ((x/255 − mean)/std), zero-padded to H × W.
     - ``ego2img``: (B, F, C, 4, 4) float — frame f's ego frame → pixels of the network input (intrinsics
       already scaled to H × W): ``[u·d, v·d, d, 1]ᵀ = ego2img @ [x, y, z, 1]ᵀ``.
-    - ``ego_motion``: (B, F, 3) float — (x m, y m, yaw rad) of frame f's ego pose in frame f−1's ego frame
-      (row 0 is unused).
-    - ``prev_valid``: (B, F) bool — frame f has a previous frame in the same scene (row 0 is False); where
-      False, the temporal self-attention of frame f starts without a previous BEV.
+    - ``ego_motion``: (B, F, 3) float — (x m, y m, yaw rad) of frame f's ego pose in frame f−1's ego frame;
+      row 0 relates frame 0 to the keyframe of a cached previous BEV (``GenAD.forward(prev_bev=…)``) and is
+      unused without one.
+    - ``prev_valid``: (B, F) bool — frame f has a previous frame in the same scene whose BEV it may use; where
+      False, the temporal self-attention of frame f starts without a previous BEV. Row 0 says whether the cached
+      ``prev_bev`` is valid for that sample; without a cached BEV frame 0 never has one (row 0 is ignored and
+      is normally False).
     - ``command``: (B,) long — 0 right, 1 left, 2 straight (``genad_data.shards.schema.COMMANDS``).
     - ``ego_state``: (B, F, 5) float or None — one row per frame, history frames included: (vx, vy) m/s,
       (ax, ay) m/s², yaw rate rad/s, each in that frame's **own** ego frame; used (and then required) only when

@@ -4,7 +4,8 @@ Data flow for a batch of B samples with F frames (previous keyframes oldest firs
 
 1. backbone + FPN on every image → (B, 6, D, h, w) per frame;
 2. BEV encoder: the previous frames under ``no_grad`` in eval mode (their BEV only feeds the temporal
-   self-attention of the next frame), then the current frame with gradients → BEV (B, bev_h·bev_w, D);
+   self-attention of the next frame), or a cached previous BEV instead (``forward(prev_bev=…)``, F = 1), then
+   the current frame with gradients → BEV (B, bev_h·bev_w, D);
 3. agent decoder → boxes and agent tokens; map decoder → polylines and map point tokens;
 4. scene interaction: agent-mode tokens + the ego token, ego–agent self-attention, instance→map
    cross-attention → instance states (B, N, 2D), N = A·M + 1 (the ego is the last row);
@@ -47,7 +48,8 @@ from genad_model.trajectory_prior import PriorOutput, TrajectoryPrior
 class GenADOutput:
     """Everything the network produces for a batch.
 
-    - ``bev``: (B, bev_h·bev_w, D) the current BEV;
+    - ``bev``: (B, bev_h·bev_w, D) the current BEV, in the current ego frame (cache it and pass it as the next
+      keyframe's ``prev_bev``);
     - ``detection`` / ``map``: per-decoder-layer outputs (see their dataclasses);
     - ``instance_state``: (B, N, 2D) map-aware instance tokens, row N−1 is the ego;
     - ``prior``: the latent distributions and the sample used (None without the trajectory prior);
@@ -100,16 +102,27 @@ class GenAD(nn.Module):
         features = self.backbone(images.flatten(0, 1))
         return features.view(b, c, *features.shape[1:])
 
-    def encode_bev(self, batch: Batch) -> torch.Tensor:
-        """The current frame's BEV (B, bev_h·bev_w, D); previous frames run without gradients in eval mode.
+    def encode_bev(self, batch: Batch, prev_bev: torch.Tensor | None = None) -> torch.Tensor:
+        """The current frame's BEV (B, bev_h·bev_w, D) in its own ego frame.
+
+        Without ``prev_bev`` the previous frames 0 … F−2 run first, without gradients and in eval mode, each
+        feeding its BEV to the next (frame 0 starts without a previous BEV whatever ``prev_valid[:, 0]`` says).
+        With ``prev_bev`` (B, bev_h·bev_w, D), a cached BEV of the previous keyframe (an earlier ``out.bev``),
+        the batch must hold one frame (F = 1): there is no history pass, and ``prev_valid[:, 0]`` /
+        ``ego_motion[:, 0]`` say per sample whether it is valid and how the ego moved since (it is used
+        detached, as the history pass would give it).
 
         Every frame f sees its own ego state ``batch.ego_state[:, f]`` (when ``bev.use_ego_status``). The history
         pass switches every submodule to eval and afterwards restores each one's own ``training`` flag, so a
         submodule the caller put in eval (e.g. a frozen backbone) stays in eval."""
-        prev_bev = None
         frames = batch.num_frames
         state = batch.ego_state
-        if frames > 1:
+        if prev_bev is not None:
+            if frames != 1:
+                raise ValueError(f"prev_bev (a cached previous BEV) needs a single-frame batch (F = 1), got F = "
+                                 f"{frames}: pass either the history frames or their cached BEV, not both")
+            prev_bev = prev_bev.detach()
+        elif frames > 1:
             with _eval_mode(self), torch.no_grad():
                 for f in range(frames - 1):
                     features = self.image_features(batch.images[:, f])
@@ -119,11 +132,17 @@ class GenAD(nn.Module):
         return self.bev_encoder(features, batch.ego2img[:, -1], prev_bev, batch.prev_valid[:, -1],
                                 batch.ego_motion[:, -1], None if state is None else state[:, -1])
 
-    def forward(self, batch: Batch, generator: torch.Generator | None = None) -> GenADOutput:
-        """Run the network; with ``batch.targets`` also every loss. ``generator`` seeds prior sampling at
-        inference when ``trajectory.sample_at_inference`` is on."""
+    def forward(self, batch: Batch, generator: torch.Generator | None = None,
+                prev_bev: torch.Tensor | None = None) -> GenADOutput:
+        """Run the network; with ``batch.targets`` also every loss.
+
+        ``generator`` seeds the latent sampling (training posterior; prior at inference when
+        ``trajectory.sample_at_inference``). ``prev_bev``
+        (B, bev_h·bev_w, D): the previous keyframe's cached ``out.bev`` for a single-frame batch (see
+        ``encode_bev``); feeding each keyframe's ``out.bev`` to the next one's forward gives, in eval mode, the
+        same result as one forward over all frames."""
         cfg = self.config
-        bev = self.encode_bev(batch)
+        bev = self.encode_bev(batch, prev_bev)
         detection = self.agent_decoder(bev)
         map_out = self.map_decoder(bev)
         agent_xy_m = decode_boxes(detection.box_codes[-1])[..., :2]

@@ -218,3 +218,50 @@ def test_the_history_pass_restores_each_submodule_training_flag():
     hook.remove()
     assert seen == [False, True]                # history frame in eval, the current frame in train
     assert {name: m.training for name, m in model.named_modules()} == before
+
+
+def _frame(batch, f):
+    """Frame f of a multi-frame batch as a single-frame batch (no targets)."""
+    pick = slice(f, f + 1)
+    return dataclasses.replace(batch, images=batch.images[:, pick], ego2img=batch.ego2img[:, pick],
+                               ego_motion=batch.ego_motion[:, pick], prev_valid=batch.prev_valid[:, pick],
+                               ego_state=batch.ego_state[:, pick], targets=None)
+
+
+def test_walking_frames_with_the_cached_bev_equals_one_forward_over_all_frames():
+    torch.manual_seed(0)
+    config = _with_ego_status(tiny())
+    model = GenAD(config).eval()
+    batch = synthetic_batch(config, batch_size=2, seed=9, with_targets=False)
+    g = torch.Generator().manual_seed(9)
+    prev_valid = batch.prev_valid.clone()
+    prev_valid[1, 1] = False                  # sample 1's scene starts at frame 1
+    batch = dataclasses.replace(batch, prev_valid=prev_valid,
+                                ego_state=torch.randn(batch.ego_state.shape, generator=g))
+    assert batch.num_frames == 3 and not batch.prev_valid[:, 0].any()
+    with torch.no_grad():
+        whole = model(batch)
+        first = model(_frame(batch, 0))        # frame 0: no previous BEV, as in the F = 3 pass
+        # a cached BEV marked invalid is the same as none
+        cells, dim = config.geometry.bev_h * config.geometry.bev_w, config.dim
+        ignored = model(_frame(batch, 0), prev_bev=torch.randn(2, cells, dim, generator=g))
+        out = first
+        for f in (1, 2):
+            out = model(_frame(batch, f), prev_bev=out.bev)
+    torch.testing.assert_close(ignored.bev, first.bev, rtol=0, atol=1e-5)
+    for got, expected in [(out.bev, whole.bev), (out.plan_xy, whole.plan_xy),
+                          (out.detection.box_codes, whole.detection.box_codes),
+                          (out.map.points, whole.map.points),
+                          (out.trajectory.agent_offsets, whole.trajectory.agent_offsets)]:
+        torch.testing.assert_close(got, expected, rtol=0, atol=1e-5)
+
+
+def test_a_cached_bev_needs_a_single_frame_batch():
+    config = tiny()
+    model = GenAD(config).eval()
+    batch = synthetic_batch(config, batch_size=1, seed=0, with_targets=False)
+    cells = config.geometry.bev_h * config.geometry.bev_w
+    with pytest.raises(ValueError, match=r"single-frame batch \(F = 1\), got F = 3"):
+        model(batch, prev_bev=torch.zeros(1, cells, config.dim))
+    with pytest.raises(ValueError, match=r"prev_bev must have shape \(1, 576, 64\)"):
+        model(_frame(batch, 2), prev_bev=torch.zeros(1, 10, config.dim))
