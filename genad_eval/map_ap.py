@@ -56,7 +56,6 @@ protocols can evaluate each distinct ``MapSettings`` once.
 """
 from __future__ import annotations
 
-import functools
 import math
 import multiprocessing
 from dataclasses import dataclass
@@ -66,7 +65,8 @@ import numpy as np
 import shapely
 
 from genad_data.classes import MAP_CLASSES
-from genad_data.convert.vector_map import BOUNDARY, DIVIDER, PED_CROSSING, RING_MARGIN_M, resample_polylines
+from genad_data.convert.vector_map import RING_MARGIN_M, resample_polylines
+from genad_data.map_cut import cut_map
 from genad_eval.frames import eval_from_ego, points_to
 from genad_eval.ground_truth import SampleGT
 from genad_eval.predictions import MapPredictions
@@ -142,119 +142,19 @@ def patch_bounds(gt: SampleGT, frame: str, settings: MapSettings = VAD) -> tuple
     raise ValueError(f"unknown frame {frame!r}")
 
 
-def _to_lines(lines: list[np.ndarray]) -> np.ndarray:
-    """An array of shapely LineStrings from polylines of any lengths."""
-    return shapely.linestrings(np.concatenate(lines), indices=np.repeat(np.arange(len(lines)), [len(x) for x in lines]))
-
-
-def _line_parts(geometries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The LineString parts of positive length of each geometry (multi-parts and collections flattened; points
-    etc. left out) and the index of the geometry each part comes from (sorted, parts in order)."""
-    parts, owner = shapely.get_parts(geometries, return_index=True)
-    while True:
-        kind = shapely.get_type_id(parts)
-        nested = (kind == shapely.GeometryType.MULTILINESTRING) | (kind == shapely.GeometryType.GEOMETRYCOLLECTION)
-        if not nested.any():
-            break
-        sub, index = shapely.get_parts(parts[nested], return_index=True)
-        parts = np.concatenate([parts[~nested], sub])
-        owner = np.concatenate([owner[~nested], owner[nested][index]])
-        order = np.argsort(owner, kind="stable")
-        parts, owner = parts[order], owner[order]
-    keep = (shapely.get_type_id(parts) == shapely.GeometryType.LINESTRING) & (shapely.length(parts) > 0)
-    return parts[keep], owner[keep]
-
-
-def _clip_lines(lines: list[np.ndarray], bounds: tuple[float, float, float, float],
-                merge: bool) -> list[list[np.ndarray]]:
-    """For each polyline, its line parts inside the rectangle (line-merged per polyline when ``merge``, as the
-    shards merge the parts of a ring)."""
-    if not lines:
-        return []
-    parts, owner = _line_parts(shapely.intersection(_to_lines(lines), shapely.box(*bounds)))
-    if merge:
-        several = np.bincount(owner, minlength=len(lines))[owner] > 1
-        if several.any():
-            owners = np.unique(owner[several])
-            merged = shapely.line_merge(shapely.multilinestrings(parts[several],
-                                                                 indices=np.searchsorted(owners, owner[several])))
-            merged_parts, merged_owner = _line_parts(merged)
-            parts = np.concatenate([parts[~several], merged_parts])
-            owner = np.concatenate([owner[~several], owners[merged_owner]])
-            order = np.argsort(owner, kind="stable")
-            parts, owner = parts[order], owner[order]
-    out: list[list[np.ndarray]] = [[] for _ in lines]
-    if len(parts):
-        coords, index = shapely.get_coordinates(parts, return_index=True)
-        splits = np.flatnonzero(np.diff(index)) + 1
-        for o, c in zip(owner, np.split(coords, splits)):
-            out[o].append(c)
-    return out
-
-
-def _clip_crossings(rings: list[np.ndarray], bounds: tuple[float, float, float, float]) -> list[np.ndarray]:
-    """The rings of the crossing area inside the rectangle. The area is the symmetric difference of the rings'
-    polygons: exteriors minus holes (an island in a hole included), whatever their orientation."""
-    rings = [r for r in rings if len(r) >= 4]
-    if not rings:
-        return []
-    polygons = shapely.polygons(shapely.linearrings(np.concatenate(rings),
-                                                    indices=np.repeat(np.arange(len(rings)), [len(r) for r in rings])))
-    area = functools.reduce(shapely.symmetric_difference, shapely.make_valid(polygons))
-    area = shapely.intersection(area, shapely.box(*bounds))
-    out = []
-    for polygon in shapely.get_parts(area):
-        if polygon.geom_type != "Polygon" or polygon.is_empty:
-            continue
-        for ring in [polygon.exterior, *polygon.interiors]:
-            if ring.length > 0:
-                out.append(shapely.get_coordinates(ring))
-    return out
-
-
 def clip_gt_map(gt: SampleGT, frame: str, settings: MapSettings = VAD) -> list[tuple[int, np.ndarray]]:
     """(class id, raw polyline (P, 2)) of every GT map element of the sample in ``frame``, cut to the protocol's
-    patch (module docstring), dividers first, then crossings, then boundaries."""
+    patch (module docstring; the rules are ``genad_data.map_cut.cut_map``), dividers first, then crossings, then
+    boundaries."""
     classes = np.asarray(gt.map_class, dtype=np.int64).reshape(-1)
     points = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in gt.map_points]
     keep = [i for i, p in enumerate(points) if len(p) >= 2]
     if not keep:
         return []
-    classes = classes[keep]
     lengths = np.array([len(points[i]) for i in keep])
     flat = points_to(eval_from_ego(gt, frame), np.concatenate([points[i] for i in keep]))
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    lines = np.split(flat, starts[1:])
-    lo, hi = np.minimum.reduceat(flat, starts, axis=0), np.maximum.reduceat(flat, starts, axis=0)
-
-    x0, y0, x1, y1 = patch_bounds(gt, frame, settings)
-    m = settings.ring_margin_m
-    bounds = {DIVIDER: (x0, y0, x1, y1), PED_CROSSING: (x0, y0, x1, y1), BOUNDARY: (x0 + m, y0 + m, x1 - m, y1 - m)}
-    table = np.array([bounds[c] for c in range(len(MAP_CLASSES))])
-    known = (classes >= 0) & (classes < len(MAP_CLASSES))
-    box = np.where(known[:, None], table[np.clip(classes, 0, len(MAP_CLASSES) - 1)], [np.inf, np.inf, -np.inf, -np.inf])
-    box_lo, box_hi = box[:, :2], box[:, 2:]
-    inside = np.all(lo >= box_lo, axis=1) & np.all(hi <= box_hi, axis=1)
-    outside = np.any(hi < box_lo, axis=1) | np.any(lo > box_hi, axis=1) | np.all(lo == hi, axis=1)   # or length 0
-    cut = ~inside & ~outside
-
-    out: dict[int, list[np.ndarray]] = {DIVIDER: [], PED_CROSSING: [], BOUNDARY: []}
-    for cls in (DIVIDER, BOUNDARY):
-        to_cut = np.flatnonzero((classes == cls) & cut)
-        pieces = dict(zip(to_cut, _clip_lines([lines[i] for i in to_cut], bounds[cls], merge=cls == BOUNDARY)))
-        for i in np.flatnonzero((classes == cls) & ~outside):     # in the shards' order
-            out[cls] += pieces[i] if cut[i] else [lines[i]]
-    crossing = np.flatnonzero(classes == PED_CROSSING)
-    if cut[crossing].any():
-        closed = np.array([np.array_equal(lines[i][0], lines[i][-1]) for i in crossing])
-        out[PED_CROSSING] = _clip_crossings([lines[i] for i in crossing[closed]], bounds[PED_CROSSING])
-        # an open crossing polyline (none in the shards) is cut like the shards cut rings: patch grown by the margin
-        open_lines = [lines[i] for i in crossing[~closed] if not outside[i]]
-        out[PED_CROSSING] += [c for parts in _clip_lines(open_lines, (x0 - m, y0 - m, x1 + m, y1 + m), merge=True)
-                              for c in parts]
-    else:
-        out[PED_CROSSING] = [lines[i] for i in crossing if inside[i]]
-    return [(cls, line) for cls in (DIVIDER, PED_CROSSING, BOUNDARY) for line in out[cls]]
+    lines = np.split(flat, np.cumsum(lengths)[:-1])
+    return cut_map(classes[keep], lines, patch_bounds(gt, frame, settings), settings.ring_margin_m)
 
 
 # ------------------------------------------------------------------------------------------------ Chamfer
