@@ -73,19 +73,18 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, image_size: str, 
 
     # ------------------------------------------------------------------ score beside the baselines
     click.echo("[5/5] scoring with every protocol ...")
-    from genad_eval import baselines
+    from genad_eval.baselines import write_baseline
     from genad_eval.ground_truth import load_ground_truth
-    from genad_eval.prediction_writer import write_predictions
     from genad_eval.protocols import PROTOCOLS
     from genad_eval.report import comparison_table, write_metrics_json
     from genad_eval.score import score_file
 
-    val_gt, train_gt = load_ground_truth(shards_dir, "val"), load_ground_truth(shards_dir, "train")
+    val_gt = load_ground_truth(shards_dir, "val")
     files = {"GenAD-tiny": genad_predictions,
              "constant velocity": out_dir / "predictions_constant_velocity.json",
              "ego-MLP": out_dir / "predictions_ego_mlp.json"}
-    write_predictions(files["constant velocity"], *_split_doc(baselines.constant_velocity(val_gt)))
-    write_predictions(files["ego-MLP"], *_split_doc(baselines.ego_mlp(train_gt, val_gt, seed=seed)))
+    write_baseline("constant-velocity", shards_dir, files["constant velocity"])
+    write_baseline("ego-mlp", shards_dir, files["ego-MLP"], seed=seed)
     reports = {}
     for method, path in files.items():
         reports[method] = score_file(path, shards_dir, split="val", protocols=list(PROTOCOLS))
@@ -116,10 +115,6 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, image_size: str, 
     click.echo(f"scores:      {out_dir / 'results.md'} and metrics_*.json (val split, every protocol)")
     click.echo(f"pictures:    {', '.join(str(p) for p in drawn)}")
     click.echo(f"total:       {time.perf_counter() - t_start:.0f} s")
-
-
-def _split_doc(doc: dict) -> tuple[dict, dict]:
-    return doc["meta"], doc["results"]
 
 
 def _spread(items: list, n: int) -> list:

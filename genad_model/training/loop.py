@@ -31,6 +31,7 @@ from torch.nn.parallel import DistributedDataParallel
 from genad_data.atomic_io import write_bytes, write_json
 from genad_data.shards.reader import Shards
 from genad_data.shards.schema import SCHEMA_VERSION
+from genad_eval.prediction_writer import shards_meta
 from genad_model.config import GenADConfig
 from genad_model.model import GenAD, count_parameters
 from genad_model.training import distributed
@@ -84,11 +85,6 @@ def default_run_dir(preset_name: str, root: Path = Path("runs")) -> Path:
     return path
 
 
-def manifest_sha256(shards_path: Path) -> str:
-    import hashlib
-    return hashlib.sha256((Path(shards_path) / "manifest.json").read_bytes()).hexdigest()
-
-
 def read_run_config(run_dir: Path) -> tuple[GenADConfig, TrainConfig, dict]:
     """The model and training settings stored in ``run_dir/config.json``."""
     path = Path(run_dir) / "config.json"
@@ -131,7 +127,7 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
                      rank=procs.rank, world_size=procs.world_size)
     total_steps = tcfg.steps if tcfg.steps is not None else tcfg.epochs * plan.steps_per_epoch
     epochs = tcfg.epochs if tcfg.steps is None else max(1, math.ceil(total_steps / plan.steps_per_epoch))
-    manifest_hash = manifest_sha256(spec.shards)
+    manifest_hash = shards.manifest_sha256()
 
     # ---------------------------------------------------------------- model, optimiser
     torch.manual_seed(tcfg.seed + procs.rank)      # dropout masks: per process
@@ -300,7 +296,7 @@ def prediction_meta(cfg: GenADConfig, shards_path: Path, step: int | None, check
             "uses_ego_status": bool(cfg.bev.use_ego_status), "uses_gt_command": True,
             "latent": latent if latent == "mean" else f"samples:{samples}:seed{seed}", "history": "recurrent",
             "checkpoint": checkpoint, "step": step,
-            "shards": {"path": str(shards_path), "manifest_sha256": manifest_sha256(shards_path)}}
+            "shards": shards_meta(shards_path)}
 
 
 # ------------------------------------------------------------------------------------------------ helpers

@@ -100,7 +100,7 @@ def predict_to_file(model: GenAD, shards_path: Path, out_path: Path, settings: P
                     active = [g for g, s in enumerate(group) if t < len(s)]
                     entries = [group[g][t] for g in active]
                     loader_batch = collate([dataset[position[e["token"]]] for e in entries])
-                    batch = loader_batch.to_batch(device)
+                    batch = loader_batch.to_batch(device, with_targets=False)
                     motion = torch.tensor(np.stack([e["motion"] for e in entries]), dtype=batch.ego_motion.dtype,
                                           device=batch.ego_motion.device)[:, None]
                     valid = torch.tensor([e["prev_valid"] and g in prev_bev for g, e in zip(active, entries)],

@@ -1,0 +1,125 @@
+"""Does GenAD learn on this data? Train ``tiny`` on a synthetic world and score the val split, with the paper's
+ablations and the blind baselines beside it (a benchmark: it prints numbers, it is not a test).
+
+    python benchmarks/learning.py --out learning_out                      # world + 4 runs + scores
+    python benchmarks/learning.py --out learning_out --steps 600 --variants genad
+
+Builds (once; reused when present) a v1.0-trainval-style synthetic world with at least 40 train and 10 val
+scenes, converts it, trains GenAD-tiny and the ablations w/o E→A, w/o TPM, w/o LFTG for ``--steps`` each (same
+seed, same batches), predicts the val split with the prior mean, and scores everything with the genad and vad
+protocols next to constant velocity and the ego-MLP. Writes ``OUT/learning.md`` (the table, settings and times)
+and ``OUT/learning.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+from pathlib import Path
+
+VARIANTS = {"genad": (), "no-e2a": ("no-e2a",), "no-tpm": ("no-tpm",), "no-lftg": ("no-lftg",)}
+NAMES = {"genad": "GenAD-tiny", "no-e2a": "GenAD-tiny w/o E→A", "no-tpm": "GenAD-tiny w/o TPM",
+         "no-lftg": "GenAD-tiny w/o LFTG"}
+
+
+def cpu_seconds() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def build_world(out: Path, train_scenes: int, val_scenes: int, keyframes: int, image_size: str, workers: int) -> Path:
+    from genad_data.convert.pipeline import ConvertConfig, convert
+    from genad_data.synth.generate import SynthConfig, scene_names, synthesize
+
+    shards = out / "shards"
+    if (shards / "manifest.json").exists():
+        return shards
+    n = train_scenes + val_scenes
+    while True:                      # the fewest trainval scenes with enough of each split
+        split = scene_names("v1.0-trainval", n)
+        if len(split["train"]) >= train_scenes and len(split["val"]) >= val_scenes:
+            break
+        n += 1
+    w, h = (int(v) for v in image_size.split("x"))
+    t0 = time.perf_counter()
+    summary = synthesize(SynthConfig(out_dir=out / "nuscenes", version="v1.0-trainval", num_scenes=n,
+                                     keyframes_per_scene=keyframes, image_width=w, image_height=h, workers=workers))
+    print(f"world: {n} scenes ({len(split['train'])} train, {len(split['val'])} val), "
+          f"{summary.counts['sample']} keyframes in {time.perf_counter() - t0:.0f} s")
+    convert(ConvertConfig(dataroot=out / "nuscenes", out_dir=shards, version="v1.0-trainval", workers=workers),
+            progress=False)
+    return shards
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("learning_out"))
+    parser.add_argument("--train-scenes", type=int, default=40)
+    parser.add_argument("--val-scenes", type=int, default=10)
+    parser.add_argument("--keyframes", type=int, default=20)
+    parser.add_argument("--image-size", default="320x180")
+    parser.add_argument("--steps", type=int, default=400, help="optimiser steps per variant")
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--workers", type=int, default=1, help="data-loader processes")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    from cli.model import build_configs
+    from genad_eval.baselines import write_baseline
+    from genad_eval.report import comparison_table
+    from genad_eval.score import score_file
+    from genad_model.training.loop import RunSpec, prediction_meta, train
+    from genad_model.training.predict import PredictSettings, load_model, predict_to_file
+
+    shards = build_world(args.out, args.train_scenes, args.val_scenes, args.keyframes, args.image_size, 2)
+    protocols = ["genad", "vad"]
+    reports, timing = {}, {}
+    for name in args.variants:
+        run = args.out / f"run-{name}"
+        model_cfg, train_cfg = build_configs("tiny", (), VARIANTS[name],
+                                             {"steps": args.steps, "batch_size": args.batch_size,
+                                              "workers": args.workers, "seed": args.seed,
+                                              "ckpt_every": args.steps}, None)
+        t0, c0 = time.perf_counter(), cpu_seconds()
+        train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg, resume=(run / "last.pt").exists()))
+        model, ckpt = load_model(run / "last.pt")
+        path = args.out / f"predictions-{name}.json"
+        predict_to_file(model, shards, path, PredictSettings(split="val"),
+                        prediction_meta(model.config, shards, int(ckpt["step"]), str(run / "last.pt"), "mean"))
+        timing[NAMES[name]] = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0}
+        reports[NAMES[name]] = score_file(path, shards, "val", protocols)
+        print(f"{NAMES[name]}: {timing[NAMES[name]]['wall_s']:.0f} s wall, {timing[NAMES[name]]['cpu_s']:.0f} CPU-s")
+    for label, name in (("constant velocity", "constant-velocity"), ("ego-MLP", "ego-mlp")):
+        path = args.out / f"predictions-{name}.json"
+        write_baseline(name, shards, path, seed=args.seed)
+        reports[label] = score_file(path, shards, "val", protocols)
+    table = comparison_table(reports, protocols)
+    settings = (f"tiny, {args.steps} steps × global batch {args.batch_size}, seed {args.seed}, world "
+                f"{args.train_scenes}+ train / {args.val_scenes}+ val scenes × {args.keyframes} keyframes at "
+                f"{args.image_size}")
+    lines = ["# Learning benchmark", "", settings, "", table, "", "| run | wall s | CPU s |", "|---|---|---|"]
+    lines += [f"| {k} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |" for k, v in timing.items()]
+    (args.out / "learning.md").write_text("\n".join(lines) + "\n")
+    (args.out / "learning.json").write_text(json.dumps({"settings": vars(args) | {"out": str(args.out)},
+                                                        "timing": timing,
+                                                        "reports": {k: _plain(v) for k, v in reports.items()}},
+                                                       indent=1, default=str))
+    print("\n".join(lines))
+
+
+def _plain(report: dict) -> dict:
+    """The report without PR curves (arrays)."""
+    out = {}
+    for k, v in report.items():
+        if isinstance(v, dict):
+            out[k] = _plain(v)
+        elif k != "_pr_curves":
+            out[k] = v
+    return {k: v for k, v in out.items() if k != "_pr_curves"}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+"""Two CPU processes under torchrun (DDP, gloo) train the same model as one process with the same global batch.
+
+It holds by construction: each process takes a contiguous slice of every global batch, every sample's
+randomness is keyed by the sample, and every loss normaliser is a global count. Batch norm must be frozen and
+dropout off, because those are per-process by nature (docs/training.md)."""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import csv
+from pathlib import Path
+
+import torch
+
+from genad_model.training.checkpoint import load_checkpoint
+
+REPO = Path(__file__).resolve().parents[3]
+SETTINGS = ["--set", "backbone.frozen_batchnorm=true", "--set", "bev.dropout=0", "--set", "detection.dropout=0",
+            "--set", "map.dropout=0", "--set", "interaction.dropout=0"]
+COMMON = ["--steps", "3", "--batch-size", "2", "--workers", "0", "--threads", "1", "--no-progress", *SETTINGS]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _run(args: list[str]) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+
+
+def test_two_processes_equal_one_process_with_the_same_global_batch(tiny_shards, tmp_path):
+    cli = str(REPO / "cli" / "model.py")
+    _run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(_free_port()),
+          cli, "train", str(tiny_shards), "--out", str(tmp_path / "ddp"), *COMMON])
+    _run([sys.executable, cli, "train", str(tiny_shards), "--out", str(tmp_path / "one"), *COMMON])
+    ddp = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    one = load_checkpoint(tmp_path / "one" / "last.pt")
+    assert ddp["world_size"] == 2 and one["world_size"] == 1 and ddp["step"] == one["step"] == 3
+    for name, value in one["model"].items():
+        other = ddp["model"][name]
+        assert torch.allclose(value, other, rtol=1e-4, atol=1e-6), (name, (value - other).abs().max())
+    # losses logged by rank 0 are the means over both processes, i.e. the one-process losses
+    rows_ddp = list(csv.DictReader((tmp_path / "ddp" / "train.csv").open()))
+    rows_one = list(csv.DictReader((tmp_path / "one" / "train.csv").open()))
+    for a, b in zip(rows_ddp, rows_one):
+        assert abs(float(a["loss"]) - float(b["loss"])) <= 1e-4 * abs(float(b["loss"])), (a["loss"], b["loss"])

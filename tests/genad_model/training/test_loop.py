@@ -1,0 +1,172 @@
+"""The training loop end to end on the tiny shards: resume equality, the run folder, clear errors, and a
+checkpoint turned into predictions that the evaluator accepts."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from cli.model import main as model_cli
+from genad_model.config import preset
+from genad_model.training.checkpoint import load_checkpoint
+from genad_model.training.config import tiny_train
+from genad_model.training.loop import RunSpec, train
+
+STEPS = 4
+
+
+def _spec(shards, out, **train_changes):
+    tcfg = tiny_train().replace(steps=STEPS, batch_size=2, workers=0, threads=1, ckpt_every=2, **train_changes)
+    return RunSpec(shards=shards, out=out, model=preset("tiny"), train=tcfg, progress=False)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tiny_shards, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run_full")
+    result = train(_spec(tiny_shards, out))
+    return out, result
+
+
+def test_a_run_stopped_and_resumed_equals_an_uninterrupted_run_bit_for_bit(tiny_shards, tmp_path, uninterrupted):
+    full_dir, full = uninterrupted
+    assert full.step == STEPS and not full.stopped_early
+    half = train(dataclasses.replace(_spec(tiny_shards, tmp_path), stop_after=STEPS // 2))
+    assert half.step == STEPS // 2 and half.stopped_early
+    resumed = train(dataclasses.replace(_spec(tiny_shards, tmp_path), resume=True))
+    assert resumed.step == STEPS
+    a = load_checkpoint(full_dir / "last.pt")["model"]
+    b = load_checkpoint(tmp_path / "last.pt")["model"]
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:5]
+    # the resumed CSV has every step once, with the same losses as the uninterrupted run
+    rows_full = list(csv.DictReader((full_dir / "train.csv").open()))
+    rows_resumed = list(csv.DictReader((tmp_path / "train.csv").open()))
+    assert [r["step"] for r in rows_resumed] == [str(s) for s in range(1, STEPS + 1)]
+    assert [r["loss"] for r in rows_resumed] == [r["loss"] for r in rows_full]
+
+
+def test_the_run_folder_holds_config_csv_and_loadable_checkpoints(uninterrupted):
+    out, _ = uninterrupted
+    config = json.loads((out / "config.json").read_text())
+    assert config["model"]["name"] == "tiny" and config["train"]["batch_size"] == 2
+    assert len(config["shards"]["manifest_sha256"]) == 64 and config["shards"]["schema_version"] >= 1
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step-2.pt", "step-4.pt"]
+    ckpt = torch.load(out / "checkpoints" / "step-2.pt", weights_only=True)
+    assert {"model", "optimizer", "scheduler", "config", "train", "step", "rng", "sampler"} <= set(ckpt)
+    assert ckpt["step"] == 2 and ckpt["config"] == preset("tiny").to_dict()
+    rows = list(csv.DictReader((out / "train.csv").open()))
+    assert len(rows) == STEPS
+    for column in ("lr", "lr_backbone", "loss", "grad_norm", "samples_per_s", "data_wait", "kl", "plan.reg",
+                   "det.cls", "map.cls", "motion.reg"):
+        assert column in rows[0], column
+    terms = [k for k in rows[0] if k.split(".")[0] in ("det", "map", "motion", "plan") or k == "kl"]
+    for r in rows:                     # the total is the sum of the logged terms (to the CSV's 6 digits)
+        assert float(r["loss"]) == pytest.approx(sum(float(r[k]) for k in terms), rel=1e-4)
+    # warm-up: lr rises from lr/3 over the first 20 iterations
+    assert float(rows[0]["lr"]) == pytest.approx(1e-3 / 3, rel=1e-4)
+    assert float(rows[1]["lr"]) == pytest.approx(1e-3 * (1 - (1 - 1 / 20) * 2 / 3), rel=1e-4)
+
+
+def test_predict_writes_what_the_evaluator_scores_without_gt(tiny_shards, uninterrupted, tmp_path):
+    from genad_data.shards.reader import Shards
+    from genad_eval.score import score_file
+
+    out, _ = uninterrupted
+    path = tmp_path / "predictions.json"
+    result = CliRunner().invoke(model_cli, ["predict", str(out / "last.pt"), str(tiny_shards), "--out", str(path),
+                                            "--no-progress"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads(path.read_text())
+    meta = doc["meta"]
+    assert meta["method"] == "GenAD-tiny" and meta["step"] == STEPS and meta["uses_ego_status"] is False
+    assert meta["uses_gt_command"] is True and meta["latent"] == "mean"
+    assert meta["shards"]["manifest_sha256"] == Shards.open(tiny_shards).manifest_sha256()
+    val_tokens = Shards.open(tiny_shards).read(columns=["sample_token"], split="val").column("sample_token")
+    assert set(doc["results"]) == set(val_tokens.to_pylist())
+    sample = next(iter(doc["results"].values()))
+    assert len(sample["plan"]) == 6 and len(sample["agents"]) == 100 and len(sample["map"]) == 50
+    assert len(sample["agents"][0]["trajectories"]) == 6
+    crossing = [m for m in sample["map"] if m["label"] == "ped_crossing"]
+    assert all(m["points"][0] == m["points"][-1] for m in crossing)       # rings are closed again
+    report = score_file(path, None, protocols=["genad"])
+    assert report["meta"]["samples"] == len(val_tokens)
+    assert {"planning", "motion", "map", "detection"} <= set(report["genad"])
+
+
+def test_recurrent_prediction_equals_the_window_forward_for_the_third_keyframe(tiny_shards, uninterrupted):
+    """predict caches each keyframe's BEV: the network output for keyframe t must equal a forward over the
+    window (t-2, t-1, t) in eval mode, where the first frame of the window has no previous BEV — that holds
+    for t = 1 (a two-frame window from the scene's start)."""
+    from genad_model.training.data import DataConfig, ShardDataset, collate
+    from genad_model.training.predict import load_model, scene_sequences
+    from genad_data.shards.reader import Shards
+
+    out, _ = uninterrupted
+    model, _ = load_model(out / "last.pt")
+    seq = scene_sequences(Shards.open(tiny_shards), "val")[0]
+    cfg = model.config
+    single = ShardDataset(tiny_shards, "val", DataConfig.from_model(cfg.replace(history_frames=0), train=False))
+    window = ShardDataset(tiny_shards, "val", DataConfig.from_model(cfg.replace(history_frames=1), train=False))
+    pos = {t: i for i, t in enumerate(single.index.tokens)}
+    with torch.no_grad():
+        first = model(collate([single[pos[seq[0]["token"]]]]).to_batch("cpu"))
+        b1 = collate([single[pos[seq[1]["token"]]]]).to_batch("cpu")
+        b1 = dataclasses.replace(b1, prev_valid=torch.tensor([[True]]),
+                                 ego_motion=torch.tensor(seq[1]["motion"], dtype=b1.ego_motion.dtype)[None, None])
+        recurrent = model(b1, prev_bev=first.bev)
+        windowed = model(collate([window[pos[seq[1]["token"]]]]).to_batch("cpu"))
+    assert torch.allclose(recurrent.bev, windowed.bev, atol=1e-4)
+    assert torch.allclose(recurrent.plan_xy, windowed.plan_xy, atol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------ errors
+
+def _train_cli(*args):
+    return CliRunner().invoke(model_cli, ["train", *map(str, args), "--no-progress", "--workers", "0"])
+
+
+def _one_line_error(result, *fragments):
+    assert result.exit_code != 0
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    text = result.output.strip().splitlines()[-1]
+    for f in fragments:
+        assert f in text, text
+
+
+def test_unknown_set_key_is_a_one_line_error(tiny_shards, tmp_path):
+    _one_line_error(_train_cli(tiny_shards, "--out", tmp_path / "r", "--set", "bev.layerz=3"), "bev.layerz")
+    _one_line_error(_train_cli(tiny_shards, "--out", tmp_path / "r", "--set", "train.lr=fast"), "train.lr")
+    assert not (tmp_path / "r" / "last.pt").exists()
+
+
+def test_an_empty_split_and_shards_without_images_are_refused(tiny_shards, tmp_path):
+    from genad_data.convert.pipeline import ConvertConfig, convert
+
+    world = tiny_shards.parent / "nuscenes"
+    val_only = tmp_path / "val_only"
+    convert(ConvertConfig(dataroot=world, out_dir=val_only, version="v1.0-trainval", split="val"), progress=False)
+    _one_line_error(_train_cli(val_only, "--out", tmp_path / "r1", "--steps", 1), "'train' split has no keyframes")
+    no_images = tmp_path / "no_images"
+    convert(ConvertConfig(dataroot=world, out_dir=no_images, version="v1.0-trainval", include_images=False),
+            progress=False)
+    _one_line_error(_train_cli(no_images, "--out", tmp_path / "r2", "--steps", 1, "--batch-size", 1), "images")
+    _one_line_error(_train_cli(tmp_path / "nowhere", "--out", tmp_path / "r3"), "manifest")
+
+
+def test_a_range_beyond_the_shards_map_and_a_bad_batch_are_refused(tiny_shards, tmp_path):
+    _one_line_error(_train_cli(tiny_shards, "--out", tmp_path / "r", "--set", "geometry.x_range_m=-50,50"),
+                    "does not fit the shards")
+    _one_line_error(_train_cli(tiny_shards, "--out", tmp_path / "r", "--resume"), "config.json")
+
+
+def test_a_non_finite_loss_stops_with_the_breakdown_and_the_tokens(tiny_shards, tmp_path):
+    result = _train_cli(tiny_shards, "--out", tmp_path / "r", "--steps", 2, "--batch-size", 2,
+                        "--set", "loss.det_cls=nan")
+    _one_line_error(result, "non-finite loss at step 1", "det.cls=nan", "samples")
+    report = json.loads((tmp_path / "r" / "nonfinite.json").read_text())
+    assert report["step"] == 1 and len(report["sample_tokens"]) == 2
+    assert not (tmp_path / "r" / "last.pt").exists()
