@@ -1,4 +1,4 @@
-"""Vector-map polylines cut to a rectangular patch with VAD's per-class rules, and equal-arc-length resampling.
+"""Vector-map polylines cut to a rectangular patch with VAD's per-class rules.
 
 The shards store each keyframe's map on a patch larger than any model or evaluation patch
 (``genad_data.shards.schema.MAP_PATCH_*``). :func:`cut_map` cuts those polylines to a smaller axis-aligned
@@ -155,18 +155,3 @@ def cut_map(classes: np.ndarray | Sequence[int], polylines: Sequence[np.ndarray]
     else:
         out[PED_CROSSING] = [lines[i] for i in crossing if inside[i]]
     return [(cls, line) for cls in (DIVIDER, PED_CROSSING, BOUNDARY) for line in out[cls]]
-
-
-def resample_line(points: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points (n, 2) at equal arc-length spacing along a polyline (N, 2), both ends included (the points of
-    shapely's ``interpolate`` at ``linspace(0, length, n)``, as ``genad_data.convert.vector_map.resample_polyline``);
-    a closed polyline repeats its first point at the end; zero length gives ``n`` copies of the first point."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    if len(pts) == 0 or n < 1:
-        raise ValueError(f"resample_line: need a non-empty polyline and n >= 1, got {len(pts)} points, n={n}")
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-    if s[-1] <= 0.0:
-        return np.repeat(pts[:1], n, axis=0)
-    t = np.linspace(0.0, s[-1], n)
-    # repeated vertices give equal arc lengths; either side of them is the same point, so np.interp is exact
-    return np.stack([np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])], axis=1)

@@ -22,7 +22,7 @@ elements entirely outside dropped without geometry work; line parts of zero leng
 1. predictions: the ``top_k`` (50) highest-scoring elements of the sample (all classes together, no score
    threshold), those with fewer than ``min_points`` points dropped; every GT polyline, and every prediction when
    ``same_sample_num``, resampled to ``num_points`` (100) points at equal arc length
-   (``genad_data.convert.vector_map.resample_polylines``);
+   (``genad_data.polylines.resample_polylines``);
 2. Chamfer distance CD(P, G) = ½ (mean_p min_g ‖p − g‖ + mean_g min_p ‖p − g‖) of the (resampled) point sets,
    computed only if the two polylines' buffers (``buffer_radius_m`` = 2 m, flat caps, mitre joins) intersect;
    otherwise CD = ``no_overlap_cd`` (100);
@@ -65,7 +65,8 @@ import numpy as np
 import shapely
 
 from genad_data.classes import MAP_CLASSES
-from genad_data.convert.vector_map import RING_MARGIN_M, resample_polylines
+from genad_data.map_cut import RING_MARGIN_M
+from genad_data.polylines import resample_polylines
 from genad_data.map_cut import cut_map
 from genad_eval.frames import eval_from_ego, points_to
 from genad_eval.ground_truth import SampleGT

@@ -48,7 +48,9 @@ from shapely.errors import GEOSException
 
 from genad_data.classes import MAP_CLASSES
 from genad_data.frames import matrix_to_quaternion, quaternion_yaw
+from genad_data.map_cut import RING_MARGIN_M
 from genad_data.nuscenes.map_expansion import MapExpansion
+from genad_data.polylines import VAD_NUM_POINTS, resample_polyline, resample_polylines  # noqa: F401  (re-exported)
 from genad_data.shards.schema import MAP_PATCH_X_M, MAP_PATCH_Y_M
 
 DIVIDER = MAP_CLASSES.index("divider")
@@ -56,11 +58,10 @@ PED_CROSSING = MAP_CLASSES.index("ped_crossing")
 BOUNDARY = MAP_CLASSES.index("boundary")
 
 #: Margin (m) by which the patch is grown for crossing rings and shrunk for boundary rings (VAD's 0.2 m).
-RING_MARGIN_M = 0.2
 #: VAD's patch (metres): (along the lidar y axis, along the lidar x axis), from pc_range ±30 m × ±15 m.
 VAD_PATCH_SIZE_M = (60.0, 30.0)
 #: VAD's fixed number of points per polyline.
-VAD_NUM_POINTS = 20
+
 
 _LINE_LAYERS = ("road_divider", "lane_divider")
 _CROSSING_LAYER = "ped_crossing"
@@ -296,43 +297,3 @@ def vad_patch_vectors(location_map: LocationMap, lidar2global: np.ndarray,
     are used, as VAD. Resample with ``resample_polyline`` to get VAD's 20-point vectors.
     """
     return location_map.vectors(vad_patch(lidar2global, patch_size))
-
-
-def resample_polyline(points: np.ndarray, n: int = VAD_NUM_POINTS) -> np.ndarray:
-    """``n`` points (n, 2) at equal arc-length spacing along a polyline (N, 2), both ends included.
-
-    The same points as shapely's ``interpolate`` at ``linspace(0, length, n)`` (VAD's resampling); a closed
-    polyline (first == last vertex) repeats its first point at the end. A polyline of zero length gives ``n``
-    copies of its first point.
-    """
-    return resample_polylines([points], n)[0]
-
-
-def resample_polylines(polylines, n: int = VAD_NUM_POINTS) -> np.ndarray:
-    """:func:`resample_polyline` for many polylines at once: (L, n, 2)."""
-    if len(polylines) == 0:
-        return np.zeros((0, n, 2))
-    arrays = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polylines]
-    if any(len(a) == 0 for a in arrays):
-        raise ValueError("resample_polyline: empty polyline")
-    counts = np.array([len(a) for a in arrays])
-    pts = np.concatenate(arrays)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    seg[starts[1:] - 1] = 0.0                       # no segment joins two polylines
-    poly_of_seg = np.repeat(np.arange(len(arrays)), counts)[:-1]
-    lengths = np.bincount(poly_of_seg, weights=seg, minlength=len(arrays))
-    # One increasing arc-length axis for all polylines, each shifted past the previous one.
-    base = np.concatenate([[0.0], np.cumsum(lengths + 1.0)[:-1]])
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    axis = cum - cum[starts][np.repeat(np.arange(len(arrays)), counts)] + np.repeat(base, counts)
-    targets = base[:, None] + np.linspace(0.0, 1.0, n)[None, :] * lengths[:, None]       # (L, n)
-    idx = np.searchsorted(axis, targets, side="right") - 1
-    lo = starts[:, None]
-    hi = (starts + counts - 2)[:, None]
-    idx = np.clip(idx, lo, np.maximum(hi, lo))
-    nxt = np.minimum(idx + 1, (starts + counts - 1)[:, None])
-    span = axis[nxt] - axis[idx]
-    frac = np.where(span > 0.0, (targets - axis[idx]) / np.where(span > 0.0, span, 1.0), 0.0)
-    out = pts[idx] + (pts[nxt] - pts[idx]) * np.clip(frac, 0.0, 1.0)[..., None]
-    return out

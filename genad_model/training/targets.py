@@ -12,7 +12,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from genad_data.classes import MAP_CLASSES
-from genad_data.map_cut import cut_map, resample_line
+from genad_data.map_cut import cut_map
+from genad_data.polylines import resample_polyline
 from genad_data.shards.schema import NUM_FUTURE
 from genad_model.training.data_config import DataConfig
 
@@ -88,7 +89,7 @@ def map_targets(classes: np.ndarray | Sequence[int], polylines: Sequence[np.ndar
         if cls >= num_classes or len(line) < 2 or not np.any(np.linalg.norm(np.diff(line, axis=0), axis=1) > 0):
             continue
         closed = bool(np.array_equal(line[0], line[-1]))
-        out_points.append(resample_line(line, points + 1)[:-1] if closed else resample_line(line, points))
+        out_points.append(resample_polyline(line, points + 1)[:-1] if closed else resample_polyline(line, points))
         out_labels.append(cls)
         out_closed.append(closed)
     if not out_points:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import shapely
 
-from genad_data.convert.vector_map import resample_polyline
-from genad_data.map_cut import BOUNDARY, DIVIDER, PED_CROSSING, cut_map, resample_line
+from genad_data.map_cut import BOUNDARY, DIVIDER, PED_CROSSING, cut_map
+from genad_data.polylines import resample_polyline
 from genad_model.training.data_config import DataConfig
 from genad_model.training.targets import box_targets, ego_state, keyframe_targets, map_targets
 
@@ -81,7 +81,7 @@ def test_a_closed_ring_resamples_to_p_distinct_points_whatever_its_start_vertex(
     np.testing.assert_allclose(np.roll(pb[0], 2, axis=0), pa[0], atol=1e-6)    # the same points, shifted by 2
     assert len(np.unique(np.round(pa[0], 6), axis=0)) == 6                      # no repeated first point
     # direct resampling to P points would repeat the first point and space them 12/5 m apart
-    np.testing.assert_allclose(resample_line(a, 6)[0], resample_line(a, 6)[-1])
+    np.testing.assert_allclose(resample_polyline(a, 6)[0], resample_polyline(a, 6)[-1])
 
 
 def test_an_open_line_keeps_both_ends():
@@ -134,17 +134,6 @@ def test_elements_outside_degenerate_or_too_short_are_dropped():
                 np.array([(2, 2)], float)]                   # one point
     pts, labels, closed = map_targets([DIVIDER, DIVIDER, BOUNDARY], elements, BOUNDS, points=6)
     assert pts.shape == (0, 6, 2) and labels.shape == (0,) and closed.shape == (0,)
-
-
-def test_resample_line_matches_the_converters_resampling():
-    rng = np.random.default_rng(0)
-    for n in (2, 7, 20):
-        line = np.cumsum(rng.normal(size=(9, 2)), axis=0)
-        line[4] = line[3]                                    # a repeated vertex
-        np.testing.assert_allclose(resample_line(line, n), resample_polyline(line, n), atol=1e-12)
-    ring = np.array([(0, 0), (4, 0), (4, 2), (0, 2), (0, 0)], float)
-    np.testing.assert_allclose(resample_line(ring, 11), resample_polyline(ring, 11), atol=1e-12)
-    np.testing.assert_allclose(resample_line(np.array([(3.0, 4.0)] * 3), 4), [(3, 4)] * 4)
 
 
 # ------------------------------------------------------------------------------------------------ whole keyframe
