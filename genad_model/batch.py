@@ -73,6 +73,11 @@ class Batch:
       (ax, ay) m/s², yaw rate rad/s, each in that frame's **own** ego frame; used (and then required) only when
       ``BEVEncoderConfig.use_ego_status``.
     - ``targets``: the training targets or None at inference.
+    - ``sample_seeds``: (B,) int64 or None — one seed per sample (e.g. keyed by seed, epoch and sample index).
+      When given, the latent noise ε of sample b is drawn from ``torch.Generator().manual_seed(sample_seeds[b])``
+      on the CPU, so it does not depend on which samples share its batch or process (a DDP run draws what one
+      process would); the caller should make the seeds differ between epochs. None: ε from ``GenAD.forward``'s
+      ``generator`` (or the global RNG).
     """
 
     images: torch.Tensor
@@ -82,6 +87,7 @@ class Batch:
     command: torch.Tensor
     ego_state: torch.Tensor | None = None
     targets: Targets | None = None
+    sample_seeds: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         b, f, c = self.images.shape[:3]
@@ -95,6 +101,10 @@ class Batch:
         if self.ego_state is not None and tuple(self.ego_state.shape) != (b, f, EGO_STATE_DIM):
             raise ValueError(f"ego_state must have shape ({b}, {f}, {EGO_STATE_DIM}) (B, F, vx vy ax ay yaw rate) "
                              f"for images {tuple(self.images.shape)}, got {tuple(self.ego_state.shape)}")
+        seeds = self.sample_seeds
+        if seeds is not None and (tuple(seeds.shape) != (b,) or seeds.dtype != torch.int64):
+            raise ValueError(f"sample_seeds must be ({b},) int64 (one seed per sample), "
+                             f"got {tuple(seeds.shape)} {seeds.dtype}")
 
     @property
     def batch_size(self) -> int:
@@ -109,4 +119,5 @@ class Batch:
             images=self.images.to(device), ego2img=self.ego2img.to(device), ego_motion=self.ego_motion.to(device),
             prev_valid=self.prev_valid.to(device), command=self.command.to(device),
             ego_state=None if self.ego_state is None else self.ego_state.to(device),
-            targets=None if self.targets is None else self.targets.to(device))
+            targets=None if self.targets is None else self.targets.to(device),
+            sample_seeds=None if self.sample_seeds is None else self.sample_seeds.to(device))

@@ -137,7 +137,8 @@ class GenAD(nn.Module):
         """Run the network; with ``batch.targets`` also every loss.
 
         ``generator`` seeds the latent sampling (training posterior; prior at inference when
-        ``trajectory.sample_at_inference``). ``prev_bev``
+        ``trajectory.sample_at_inference``) where the batch has no ``sample_seeds`` (with them, each sample's
+        noise comes from its own seed). ``prev_bev``
         (B, bev_h·bev_w, D): the previous keyframe's cached ``out.bev`` for a single-frame batch (see
         ``encode_bev``); feeding each keyframe's ``out.bev`` to the next one's forward gives, in eval mode, the
         same result as one forward over all frames."""
@@ -163,7 +164,8 @@ class GenAD(nn.Module):
 
         prior = None
         if self.prior is not None:
-            prior = self.prior(state, future if self.training else None, generator=generator)
+            prior = self.prior(state, future if self.training else None, generator=generator,
+                               sample_seeds=batch.sample_seeds)
         trajectory = self.generator(state, None if prior is None else prior.z)
 
         if targets is not None:

@@ -66,29 +66,43 @@ class TrajectoryPrior(nn.Module):
         self.posterior = GaussianEncoder(self.state_dim + self.future_dim, t.latent_dim, pooled, t.log_sigma_clamp)
 
     def forward(self, state: torch.Tensor, future: torch.Tensor | None = None,
-                generator: torch.Generator | None = None) -> PriorOutput:
-        """state (B, N, 2D); future (B, N, F) from ``future_labels`` or None.
+                generator: torch.Generator | None = None, sample_seeds: torch.Tensor | None = None) -> PriorOutput:
+        """state (B, N, 2D); future (B, N, F) from ``future_labels`` or None; sample_seeds (B,) int64 or None.
 
-        With a future: z = μ_q + σ_q·ε (reparameterised, ε drawn with ``generator``). Without: z = μ_p, or
-        μ_p + σ_p·ε when ``trajectory.sample_at_inference``.
+        With a future: z = μ_q + σ_q·ε (reparameterised). Without: z = μ_p, or μ_p + σ_p·ε when
+        ``trajectory.sample_at_inference``. ε is standard normal with the shape of μ: with ``sample_seeds``,
+        sample b's ε[b] is drawn (float32, on the CPU) from ``torch.Generator().manual_seed(sample_seeds[b])``
+        alone, whatever else is in the batch; otherwise all of ε is drawn with ``generator``.
         """
         if state.dim() != 3 or state.shape[-1] != self.state_dim:
             raise ValueError(f"state must be (B, N, {self.state_dim}), got {tuple(state.shape)}")
+        if sample_seeds is not None and tuple(sample_seeds.shape) != (state.shape[0],):
+            raise ValueError(f"sample_seeds must be ({state.shape[0]},), got {tuple(sample_seeds.shape)}")
         prior_mu, prior_log_sigma = self.prior(state)
         if future is None:
             z = prior_mu
             if self.sample_at_inference:
-                z = _sample(prior_mu, prior_log_sigma, generator)
+                z = _sample(prior_mu, prior_log_sigma, generator, sample_seeds)
             return PriorOutput(z=z, prior_mu=prior_mu, prior_log_sigma=prior_log_sigma)
         if tuple(future.shape) != (*state.shape[:2], self.future_dim):
             raise ValueError(f"future must be {(*state.shape[:2], self.future_dim)} (B, N, F), got {tuple(future.shape)}")
         posterior_mu, posterior_log_sigma = self.posterior(torch.cat([state, future.to(state.dtype)], dim=-1))
-        return PriorOutput(z=_sample(posterior_mu, posterior_log_sigma, generator), prior_mu=prior_mu,
+        return PriorOutput(z=_sample(posterior_mu, posterior_log_sigma, generator, sample_seeds), prior_mu=prior_mu,
                            prior_log_sigma=prior_log_sigma, posterior_mu=posterior_mu,
                            posterior_log_sigma=posterior_log_sigma)
 
 
-def _sample(mu: torch.Tensor, log_sigma: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    device = mu.device if generator is None else generator.device     # a CPU generator can drive a GPU model
-    eps = torch.randn(mu.shape, generator=generator, device=device, dtype=mu.dtype).to(mu.device)
+def sample_noise(shape: tuple[int, ...], sample_seeds: torch.Tensor) -> torch.Tensor:
+    """(B, *shape) float32 standard normal on the CPU: row b from its own ``manual_seed(sample_seeds[b])``."""
+    return torch.stack([torch.randn(shape, generator=torch.Generator().manual_seed(seed), dtype=torch.float32)
+                        for seed in sample_seeds.tolist()])
+
+
+def _sample(mu: torch.Tensor, log_sigma: torch.Tensor, generator: torch.Generator | None,
+            sample_seeds: torch.Tensor | None = None) -> torch.Tensor:
+    if sample_seeds is not None:
+        eps = sample_noise(tuple(mu.shape[1:]), sample_seeds).to(device=mu.device, dtype=mu.dtype)
+    else:
+        device = mu.device if generator is None else generator.device     # a CPU generator can drive a GPU model
+        eps = torch.randn(mu.shape, generator=generator, device=device, dtype=mu.dtype).to(mu.device)
     return mu + log_sigma.exp() * eps

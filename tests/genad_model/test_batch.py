@@ -32,3 +32,13 @@ def test_ego_state_must_be_b_f_5(shape):
 def test_ego_state_may_be_absent():
     batch = synthetic_batch(CONFIG, batch_size=1, seed=0, with_targets=False)
     assert dataclasses.replace(batch, ego_state=None).ego_state is None
+
+
+def test_sample_seeds_are_b_int64_and_travel_with_to():
+    batch = synthetic_batch(CONFIG, batch_size=2, seed=0, with_targets=False)
+    seeded = dataclasses.replace(batch, sample_seeds=torch.tensor([3, 4]))
+    assert seeded.to("cpu").sample_seeds.tolist() == [3, 4]
+    with pytest.raises(ValueError, match=r"sample_seeds must be \(2,\) int64"):
+        dataclasses.replace(batch, sample_seeds=torch.tensor([3]))
+    with pytest.raises(ValueError, match=r"sample_seeds must be \(2,\) int64"):
+        dataclasses.replace(batch, sample_seeds=torch.tensor([3.0, 4.0]))

@@ -265,3 +265,18 @@ def test_a_cached_bev_needs_a_single_frame_batch():
         model(batch, prev_bev=torch.zeros(1, cells, config.dim))
     with pytest.raises(ValueError, match=r"prev_bev must have shape \(1, 576, 64\)"):
         model(_frame(batch, 2), prev_bev=torch.zeros(1, 10, config.dim))
+
+
+def test_the_batch_sample_seeds_drive_the_latent_noise():
+    torch.manual_seed(0)
+    config = tiny()
+    config = dataclasses.replace(config, trajectory=dataclasses.replace(config.trajectory, sample_at_inference=True))
+    model = GenAD(config).eval()
+    batch = dataclasses.replace(synthetic_batch(config, batch_size=2, seed=10, with_targets=False),
+                                sample_seeds=torch.tensor([5, 6]))
+    with torch.no_grad():
+        out = model(batch, generator=torch.Generator().manual_seed(1))
+    eps = (out.prior.z - out.prior.prior_mu) / out.prior.prior_log_sigma.exp()
+    for b, seed in enumerate((5, 6)):
+        expected = torch.randn(out.prior.z.shape[1:], generator=torch.Generator().manual_seed(seed))
+        torch.testing.assert_close(eps[b], expected, rtol=0, atol=1e-4)

@@ -53,6 +53,35 @@ def test_training_sample_is_reparameterised_posterior():
     assert torch.allclose(out.z, out.posterior_mu + out.posterior_log_sigma.exp() * eps)
 
 
+@pytest.mark.parametrize("make_config", [tiny, official])
+def test_sample_seeds_make_each_sample_noise_independent_of_its_batch(make_config):
+    config = _with_trajectory(make_config(), sample_at_inference=True)
+    torch.manual_seed(0)
+    prior = TrajectoryPrior(config)
+    state, future = _state_and_future(config, batch=2, seed=3)
+    seeds = torch.tensor([11, 2**40 + 5], dtype=torch.int64)
+    for fut in (future, None):                    # the training posterior and sampling at inference
+        pair = prior(state, fut, generator=torch.Generator().manual_seed(99), sample_seeds=seeds)
+        alone = prior(state[1:], None if fut is None else fut[1:], sample_seeds=seeds[1:])
+        mu, log_sigma = ((pair.posterior_mu, pair.posterior_log_sigma) if fut is not None
+                         else (pair.prior_mu, pair.prior_log_sigma))
+        eps_pair = (pair.z - mu) / log_sigma.exp()
+        eps_alone = (alone.z - mu[1:]) / log_sigma[1:].exp()
+        torch.testing.assert_close(eps_pair[1:], eps_alone, rtol=0, atol=1e-5)
+        # each row is the first draw of a generator seeded with that sample's seed (the batch's generator unused)
+        for b, seed in enumerate(seeds.tolist()):
+            expected = torch.randn(mu.shape[1:], generator=torch.Generator().manual_seed(seed))
+            torch.testing.assert_close(eps_pair[b], expected, rtol=0, atol=1e-4)
+
+
+def test_sample_seeds_must_hold_one_seed_per_sample():
+    config = tiny()
+    prior = TrajectoryPrior(config)
+    state, future = _state_and_future(config, batch=2)
+    with pytest.raises(ValueError, match=r"sample_seeds must be \(2,\)"):
+        prior(state, future, sample_seeds=torch.tensor([1, 2, 3]))
+
+
 def test_inference_uses_prior_mean_unless_sampling():
     config = tiny()
     torch.manual_seed(0)
