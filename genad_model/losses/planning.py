@@ -13,6 +13,7 @@ import torch
 from genad_model.batch import Targets
 from genad_model.config import GenADConfig
 from genad_model.future_labels import per_step_offsets
+from genad_model.losses.reduction import average_factor
 from genad_model.trajectory_generator import TrajectoryOutput
 
 VEHICLE_CLASSES = (0, 1, 2, 3, 4)   # car, truck, construction_vehicle, bus, trailer
@@ -96,7 +97,10 @@ def planning_loss(trajectory: TrajectoryOutput, command: torch.Tensor, targets: 
 
     command (B,) long (0 right, 1 left, 2 straight) selects the ego mode; agent_logits (B, A, K) and agent_xy_m
     (B, A, 2) are the last detection layer's outputs; map_logits (B, V, C), map_points_m (B, V, P, 2) the last map
-    layer's. Each term is a mean over annotated GT steps (×2 coordinates for reg and collision).
+    layer's. Each term is a sum over the batch divided by a global count (``average_factor``: averaged over
+    processes, ≥ 1): reg by the annotated offset coordinates (2 per annotated step pair), boundary and direction by
+    the annotated steps, collision by 2 × the annotated steps. In one process that is the mean over the batch's
+    annotated steps; under DDP, gradient averaging then gives the global sum over the global count.
     """
     loss_cfg = config.loss
     b = trajectory.ego_offsets.shape[0]
@@ -105,7 +109,8 @@ def planning_loss(trajectory: TrajectoryOutput, command: torch.Tensor, targets: 
     pred = trajectory.ego_offsets[torch.arange(b, device=command.device), command]         # (B, T, 2)
     gt_offsets, offset_mask = per_step_offsets(targets.ego_future_xy.to(pred.dtype), targets.ego_future_mask)
     step_mask = targets.ego_future_mask.to(pred.dtype)
-    reg = ((pred - gt_offsets).abs() * offset_mask[..., None]).sum() / (2 * offset_mask.sum()).clamp(min=1)
+    reg = ((pred - gt_offsets).abs() * offset_mask[..., None]).sum() / average_factor(2 * offset_mask.sum(),
+                                                                                       pred.device)
     waypoints = pred.cumsum(dim=1)
 
     agent_scores, agent_labels = agent_logits.sigmoid().max(dim=-1)
@@ -125,7 +130,7 @@ def planning_loss(trajectory: TrajectoryOutput, command: torch.Tensor, targets: 
                               loss_cfg.plan_boundary_margin_m)
     direction = direction_terms(waypoints, map_points_m, confident & (map_labels == DIVIDER),
                                 loss_cfg.plan_direction_radius_m)
-    steps = step_mask.sum().clamp(min=1)
+    steps = average_factor(step_mask.sum(), pred.device)
     losses = {
         "plan.reg": loss_cfg.plan_reg * reg,
         "plan.boundary": loss_cfg.plan_boundary * (boundary * step_mask).sum() / steps,
