@@ -25,7 +25,9 @@ class Targets:
     """Ground truth of the current keyframe (lists hold one tensor per sample).
 
     - ``boxes``: (N_i, 9) float — centre x, y, z (m; z of the box centre), size w, l, h (m), yaw (rad,
-      counter-clockwise from +x), velocity vx, vy (m/s); non-finite velocities are allowed (ignored by the loss).
+      counter-clockwise from +x), velocity vx, vy (m/s); a non-finite velocity is allowed: the detection loss then
+      leaves out only that box's velocity channels (its centre, size and yaw are still regressed; matching never
+      uses velocity).
     - ``labels``: (N_i,) long — index into ``genad_data.classes.DETECTION_CLASSES``.
     - ``agent_future_xy``: (N_i, T, 2) float — future box centres at t+0.5 … t+3 s minus the current centre (m).
     - ``agent_future_mask``: (N_i, T) bool — that future step is annotated.

@@ -2,7 +2,8 @@
 
 Terms (weights from ``LossConfig``): ``det.cls`` = det_cls · focal(all Q × K logits, matched queries one-hot,
 the rest background) / n; ``det.box`` = det_box · Σ code_weights · |code − encode_boxes(GT)| over matched
-queries whose target code is finite / n; n = matched GT in the batch (mean over processes, ≥ 1). The final
+queries and the target code's finite channels / n (a box with a NaN velocity keeps its position, size and yaw
+regression and loses only the vx / vy channels); n = matched GT in the batch (mean over processes, ≥ 1). The final
 layer gives ``det.cls``/``det.box``, earlier layers ``det.d0.cls``, ``det.d1.cls``, …
 """
 from __future__ import annotations
@@ -59,8 +60,9 @@ def detection_loss(output: DetectionOutput, targets: Targets,
         cls_targets = one_hot_targets(labels.flatten(), k).view(b, q, k).to(logits.dtype)
         cls = sigmoid_focal_loss(logits, cls_targets, cfg.focal_alpha, cfg.focal_gamma) / factor
         pred, target = torch.cat(pred_rows), torch.cat(target_rows)
-        finite = torch.isfinite(target).all(-1)
-        box = ((pred[finite] - target[finite]).abs() * code_weights).sum() / factor
+        finite = torch.isfinite(target)             # per channel: a NaN velocity masks only vx / vy
+        error = (pred - torch.where(finite, target, torch.zeros_like(target))).abs() * finite
+        box = (error * code_weights).sum() / factor
         prefix = layer_prefix("det", layer, layers)
         terms[prefix + "cls"] = cfg.det_cls * cls
         terms[prefix + "box"] = cfg.det_box * box

@@ -1,4 +1,4 @@
-"""Detection loss: zero at perfect predictions, closed-form focal and L1 values, NaN rows, empty samples,
+"""Detection loss: zero at perfect predictions, closed-form focal and L1 values, NaN velocities, empty samples,
 names per layer, and the returned assignment."""
 import dataclasses
 import math
@@ -72,13 +72,24 @@ def test_focal_and_box_terms_equal_the_closed_form():
     assert terms["det.box"].item() == pytest.approx(0.25 * (1.0 * 1.0 + 0.2 * 2.0), rel=1e-5)
 
 
-def test_rows_with_non_finite_targets_are_dropped():
-    box = torch.tensor([[4.0, -3.0, 0.9, 1.8, 4.4, 1.5, 0.4, float("nan"), -1.0]])
+@pytest.mark.parametrize("velocity, expected_velocity_term", [
+    ((float("nan"), float("nan")), 0.0),          # both velocity channels masked
+    ((float("nan"), -1.0), 0.2 * 3.0),            # only vx masked; vy off by 3 m/s at code weight 0.2
+])
+def test_a_nan_velocity_masks_only_the_velocity_channels(velocity, expected_velocity_term):
+    box = torch.tensor([[4.0, -3.0, 0.9, 1.8, 4.4, 1.5, 0.4, *velocity]])
     targets = dataclasses.replace(synthetic_batch(CONFIG, 1).targets, boxes=[box], labels=[torch.tensor([0])])
-    codes = torch.nan_to_num(encode_boxes(box)) + 1.0
-    terms, _ = detection_loss(output_from(torch.zeros(1, 1, 1, K), codes[None, None]), targets, CONFIG)
-    assert terms["det.box"].item() == 0.0
+    codes = torch.tensor([[4.0, -3.0, math.log(1.8), math.log(4.4), 0.9, math.log(1.5), math.sin(0.4),
+                           math.cos(0.4), 0.0, 0.0]])
+    codes += torch.tensor([[1.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 5.0, -4.0]])   # x +1 m, log h +0.5, vx, vy off
+    codes = codes[None, None].clone().requires_grad_()
+    terms, _ = detection_loss(output_from(torch.zeros(1, 1, 1, K), codes), targets, CONFIG)
+    # the centre and size channels are still regressed: 1.0 + 0.5 at weight 1, plus any finite velocity channel
+    assert terms["det.box"].item() == pytest.approx(0.25 * (1.0 + 0.5 + expected_velocity_term), rel=1e-5)
     assert torch.isfinite(terms["det.cls"])
+    terms["det.box"].backward()
+    assert torch.isfinite(codes.grad).all()
+    assert codes.grad[0, 0, 0, 8].item() == 0.0 and codes.grad[0, 0, 0, 0].item() != 0.0
 
 
 def test_samples_without_ground_truth_only_have_background_classification():
