@@ -125,7 +125,14 @@ class TrajectoryConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights (the official config's effective weights) and matching costs."""
+    """Loss weights and matching costs.
+
+    Every default is the official config's weight on the same normaliser, except ``plan_reg``: genad's
+    ``plan.reg`` is a masked mean over the commanded mode's annotated (step, coordinate) elements, upstream's a mean
+    over all 3 command modes × T steps × 2 (the other modes contribute zeros), a third of genad's. The
+    official-equivalent weight is therefore 1/3 (set by the ``official`` preset; equal to upstream when every step
+    is annotated); the default 1.0 (``paper``, ``tiny``) weights the commanded-mode mean by 1.
+    """
 
     det_cls: float = 2.0
     det_box: float = 0.25
@@ -139,7 +146,7 @@ class LossConfig:
     map_match_pts: float = 1.0
     motion_reg: float = 0.2
     motion_cls: float = 0.2
-    plan_reg: float = 1.0
+    plan_reg: float = 1.0             # on the commanded-mode mean; 1/3 is upstream's effective weight
     plan_boundary: float = 1.0
     plan_collision: float = 1.0
     plan_direction: float = 0.5
@@ -201,18 +208,25 @@ class GenADConfig:
 
 def paper() -> GenADConfig:
     """As the paper describes it: ResNet-50, 640×360 input (padded to 640×384), BEV 100×100, 100 map × 20 points,
-    300 agents, hidden 256, per-instance latent 512, GRU hidden 512, 3 layers per attention block."""
+    300 agents, hidden 256, per-instance latent 512, GRU hidden 512, 3 layers per attention block.
+
+    No ego status in the BEV (the paper does not mention it; its numbers came from code that adds the CAN bus:
+    set ``bev.use_ego_status=True`` for a comparison). ``loss.plan_reg`` stays 1.0: the
+    paper states no weight, and 1.0 weights the commanded-mode L1 mean as the paper's imitation term reads (3× the
+    official code's effective weight, see ``LossConfig``)."""
     return GenADConfig(name="paper")
 
 
 def official() -> GenADConfig:
     """The structural choices of the authors' code where they differ from the paper, without its indexing bugs:
-    a scene-pooled VAE with latent 32, 1-layer interaction blocks, a 4-layer GRU of 128, ego state in the BEV."""
+    a scene-pooled VAE with latent 32, 1-layer interaction blocks, a 4-layer GRU of 128, ego state in the BEV, and
+    ``plan_reg`` = 1/3 so that the plan L1 has upstream's effective weight (see ``LossConfig``)."""
     return GenADConfig(
         name="official",
         bev=BEVEncoderConfig(use_ego_status=True),
         interaction=InteractionConfig(ego_agent_layers=1, map_layers=1),
         trajectory=TrajectoryConfig(latent_dim=32, per_instance_latent=False, gru_hidden=128, gru_layers=4),
+        loss=LossConfig(plan_reg=1.0 / 3.0),
     )
 
 

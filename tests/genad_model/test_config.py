@@ -46,3 +46,28 @@ def test_dict_round_trip_through_json(make):
     config = dataclasses.replace(make(), history_frames=1)
     restored = GenADConfig.from_dict(json.loads(json.dumps(config.to_dict())))
     assert restored == config
+
+
+def test_official_plan_l1_has_upstream_effective_weight():
+    # Upstream (HEAD:1169-1176): Σ over the commanded mode of |pred − gt| (other modes masked to zero) divided by
+    # all B · 3 modes · T · 2 elements, weight 1.0. genad's plan.reg divides by the commanded mode's elements only.
+    import torch
+
+    from genad_model.losses.planning import planning_loss
+    from tests.genad_model.test_planning_loss import _no_scene, _targets, _trajectory
+
+    assert official().loss.plan_reg == pytest.approx(1 / 3) and paper().loss.plan_reg == 1.0
+    g = torch.Generator().manual_seed(0)
+    b, t = 2, 6
+    ego_future = torch.randn(b, t, 2, generator=g).cumsum(1)
+    offsets = torch.randn(b, 3, t, 2, generator=g)
+    command = torch.tensor([1, 2])
+    gt = torch.diff(ego_future, dim=1, prepend=torch.zeros(b, 1, 2))
+    cmd_mask = torch.nn.functional.one_hot(command, 3).float()[:, :, None, None]         # (B, 3, 1, 1)
+    upstream = ((offsets - gt[:, None]).abs() * cmd_mask).sum() / (b * 3 * t * 2)
+    losses = planning_loss(_trajectory(offsets), command, _targets(ego_future, torch.ones(b, t, dtype=torch.bool)),
+                           config=official(), **_no_scene(b))
+    assert losses["plan.reg"].item() == pytest.approx(upstream.item(), rel=1e-5)
+    paper_losses = planning_loss(_trajectory(offsets), command,
+                                 _targets(ego_future, torch.ones(b, t, dtype=torch.bool)), config=paper(), **_no_scene(b))
+    assert paper_losses["plan.reg"].item() == pytest.approx(3 * upstream.item(), rel=1e-5)
