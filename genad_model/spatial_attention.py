@@ -53,13 +53,14 @@ def project_to_cameras(points: torch.Tensor, ego2img: torch.Tensor,
 
 
 class SpatialCrossAttention(nn.Module):
-    """Deformable attention of every BEV query to every camera around its anchors' projections (dense-masked).
+    """Deformable attention of every BEV query to the cameras that see it, around its anchors' projections.
 
     ``forward(query, camera_tokens, feature_hw, anchor_uv, anchor_visible)``: query (B, N, D); camera_tokens
     (B, C, h·w, D); anchor_uv (B, C, N, Z, 2) normalised (u/W, v/H); anchor_visible (B, C, N, Z) bool.
     Per camera, ``points_per_anchor`` points sample around each of the Z projections (one softmax over all
-    Z·points_per_anchor points per head); camera outputs are multiplied by "some anchor visible", summed and
-    divided by the number of cameras that see the query (at least 1). Returns query + Dropout(output_proj(·)).
+    Z·points_per_anchor points per head); the outputs of the cameras where some anchor is visible are summed and
+    divided by their number (at least 1). Only those (camera, query) pairs are computed. Returns
+    query + Dropout(output_proj(·)).
     """
 
     def __init__(self, dim: int, heads: int, anchors: int, points_per_anchor: int, dropout: float) -> None:
@@ -90,15 +91,26 @@ class SpatialCrossAttention(nn.Module):
         heads, z, per = self.heads, self.anchors, self.points_per_anchor
         fh, fw = feature_hw
         # Point k = p·Z + z: points_per_anchor groups, the Z anchors innermost (the official arrangement).
-        offsets = self.sampling_offsets(query).view(b, 1, n, heads, per, z, 2)
-        weights = self.attention_weights(query).view(b, 1, n, heads, per * z).softmax(-1)
+        offsets = self.sampling_offsets(query).view(b, n, heads, per, z, 2)
+        weights = self.attention_weights(query).view(b, n, heads, per * z).softmax(-1)
         normaliser = torch.tensor([fw, fh], dtype=query.dtype, device=query.device)
-        location = anchor_uv.to(query.dtype)[:, :, :, None, None, :, :] + offsets / normaliser
-        location = location.reshape(b * cams, n, heads, 1, per * z, 2)
-        weights = weights.expand(b, cams, n, heads, per * z).reshape(b * cams, n, heads, 1, per * z)
+        seen = anchor_visible.any(-1)                                                 # (B, C, N)
+        # Only the (camera, query) pairs where the camera sees the query are sampled (as BEVFormer's rebatching):
+        # per camera the visible queries, padded to the largest count; the others would be multiplied by 0.
+        count = seen.sum(-1)                                                          # (B, C)
+        width = max(int(count.max()), 1)
+        order = torch.argsort((~seen).to(torch.int8), dim=-1, stable=True)[..., :width]   # visible first
+        valid = torch.arange(width, device=query.device) < count[..., None]           # (B, C, M)
+        bi = torch.arange(b, device=query.device).view(b, 1, 1).expand(b, cams, width)
+        ci = torch.arange(cams, device=query.device).view(1, cams, 1).expand(b, cams, width)
+        uv = anchor_uv.to(query.dtype)[bi, ci, order]                                 # (B, C, M, Z, 2)
+        location = uv[:, :, :, None, None, :, :] + offsets[bi, order] / normaliser   # (B, C, M, heads, per, Z, 2)
+        location = location.reshape(b * cams, width, heads, 1, per * z, 2)
+        w = (weights[bi, order] * valid[..., None, None]).reshape(b * cams, width, heads, 1, per * z)
         value = self.value_proj(camera_tokens).view(b * cams, tokens, heads, d // heads)
-        sampled = deformable_sampling(value, [feature_hw], location, weights).view(b, cams, n, d)
-        seen = anchor_visible.any(-1).to(query.dtype)                                # (B, C, N)
-        summed = (sampled * seen[..., None]).sum(1)
-        averaged = summed / seen.sum(1).clamp(min=1.0)[..., None]
+        sampled = deformable_sampling(value, [feature_hw], location, w).view(b, cams * width, d)
+        target = (order + (torch.arange(b, device=query.device) * n).view(b, 1, 1)).reshape(-1)
+        summed = torch.zeros(b * n, d, dtype=sampled.dtype, device=sampled.device)
+        summed = summed.index_add(0, target, sampled.reshape(-1, d)).view(b, n, d)
+        averaged = summed / seen.sum(1).clamp(min=1).to(query.dtype)[..., None]
         return query + self.dropout(self.output_proj(averaged))

@@ -74,6 +74,35 @@ def matmul_peak_flops(device: torch.device, dtype: torch.dtype, n: int | None = 
     return 2.0 * n ** 3 * repeats / t.seconds
 
 
+def _count_flops(fn) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def training_step_flops(model: GenAD, batch, autocast) -> float:
+    """FLOPs of one training step, counted on the forward passes: the whole forward (history frames included)
+    plus twice the current frame's forward (the backward of a layer costs about twice its forward; history
+    frames run without gradients). Counted under ``no_grad`` (the counter's module hooks need it)."""
+    single = dataclasses.replace(batch, images=batch.images[:, -1:], ego2img=batch.ego2img[:, -1:],
+                                 ego_motion=batch.ego_motion[:, -1:], prev_valid=batch.prev_valid[:, -1:],
+                                 ego_state=None if batch.ego_state is None else batch.ego_state[:, -1:])
+    flags = [p.requires_grad for p in model.parameters()]
+    for p in model.parameters():          # the counter's module tracker cannot hook leaf tensors that need grad
+        p.requires_grad_(False)
+    try:
+        with torch.no_grad(), autocast:
+            whole = _count_flops(lambda: model(batch))
+            current = _count_flops(lambda: model(single))
+    finally:
+        for p, flag in zip(model.parameters(), flags):
+            p.requires_grad_(flag)
+    return float(whole + 2 * current)
+
+
 def _batch(cfg, batch_size: int, device, with_targets: bool = True, seed: int = 0):
     return synthetic_batch(cfg, batch_size=batch_size, seed=seed, with_targets=with_targets).to(device)
 
@@ -110,14 +139,7 @@ def run_benchmark(settings: BenchmarkSettings) -> dict:
             train_step()
     train_s = t.seconds / settings.steps
 
-    from torch.utils.flop_counter import FlopCounterMode
-    counter = FlopCounterMode(display=False)
-    with counter:
-        with autocast:
-            out = model(batch)
-        out.loss.backward()
-    optimizer.zero_grad(set_to_none=True)
-    step_flops = counter.get_total_flops()
+    step_flops = training_step_flops(model, batch, autocast)
 
     # recurrent inference: one frame per sample with the previous BEV cached
     model.eval()
@@ -138,7 +160,7 @@ def run_benchmark(settings: BenchmarkSettings) -> dict:
         "batch_size": batch_size, "frames": cfg.history_frames + 1,
         "train_samples_per_s": batch_size / train_s, "train_step_s": train_s,
         "inference_samples_per_s": batch_size / infer_s,
-        "train_step_tflop": step_flops / 1e12, "achieved_tflops": step_flops / train_s / 1e12,
+        "train_step_tflop_estimate": step_flops / 1e12, "achieved_tflops": step_flops / train_s / 1e12,
         "matmul_peak_tflops": peak / 1e12, "fraction_of_peak": step_flops / train_s / peak,
     }
     if device.type == "cuda":
