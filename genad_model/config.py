@@ -12,8 +12,11 @@ The upstream GenAD code works in the LiDAR frame (x right, y forward) with the s
 from __future__ import annotations
 
 import dataclasses
+import types
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Literal
+from fractions import Fraction
+from typing import Literal, Union, get_args, get_origin, get_type_hints
 
 from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
 
@@ -211,7 +214,7 @@ def paper() -> GenADConfig:
     300 agents, hidden 256, per-instance latent 512, GRU hidden 512, 3 layers per attention block.
 
     No ego status in the BEV (the paper does not mention it; its numbers came from code that adds the CAN bus:
-    set ``bev.use_ego_status=True`` for a comparison). ``loss.plan_reg`` stays 1.0: the
+    ``apply_overrides(paper(), {"bev.use_ego_status": True})`` for a comparison). ``loss.plan_reg`` stays 1.0: the
     paper states no weight, and 1.0 weights the commanded-mode L1 mean as the paper's imitation term reads (3× the
     official code's effective weight, see ``LossConfig``)."""
     return GenADConfig(name="paper")
@@ -246,6 +249,121 @@ def tiny() -> GenADConfig:
 
 
 PRESETS = {"paper": paper, "official": official, "tiny": tiny}
+
+_SECTIONS = {"geometry": GeometryConfig, "backbone": BackboneConfig, "bev": BEVEncoderConfig,
+             "detection": DetectionConfig, "map": MapConfig, "interaction": InteractionConfig,
+             "trajectory": TrajectoryConfig, "loss": LossConfig}
+
+
+def apply_overrides(config: GenADConfig, overrides: Mapping[str, object]) -> GenADConfig:
+    """A copy of ``config`` with fields set by dotted key, e.g. ``{"bev.use_ego_status": "true", "dim": 128}``.
+
+    Keys are ``section.field`` (``geometry``, ``backbone``, ``bev``, ``detection``, ``map``, ``interaction``,
+    ``trajectory``, ``loss``) or a top-level field (``name``, ``dim``, ``history_frames``). String values are
+    converted to the field's type: bool from true/false/1/0 (also yes/no), int, float (also a fraction such as
+    ``1/3``), tuple from comma-separated items, a literal choice, and None from ``none`` (or ``null``) where the
+    field allows None; other values must already have the field's type (ints are accepted for floats, lists for
+    tuples).
+    All overrides are applied together, then the config's validation runs again. Raises ValueError for an unknown
+    key (naming it and the valid keys of its section) or a value the field cannot take.
+    """
+    top_level = {f.name: f for f in dataclasses.fields(GenADConfig) if f.name not in _SECTIONS}
+    sections: dict[str, dict[str, object]] = {}
+    changes: dict[str, object] = {}
+    for key, value in overrides.items():
+        section, dot, name = key.strip().partition(".")
+        if not dot:
+            if section not in top_level:
+                what = "a section, not a field" if section in _SECTIONS else "unknown"
+                raise ValueError(f"model setting {key!r} is {what}; valid keys are {', '.join(sorted(top_level))} "
+                                 f"and section.field with a section among {', '.join(_SECTIONS)}")
+            changes[section] = _convert_value(key, value, get_type_hints(GenADConfig)[section])
+            continue
+        if section not in _SECTIONS:
+            raise ValueError(f"unknown model setting {key!r}: no section {section!r}; sections are "
+                             f"{', '.join(_SECTIONS)} (top-level keys: {', '.join(sorted(top_level))})")
+        cls = _SECTIONS[section]
+        hints = get_type_hints(cls)
+        valid = [f.name for f in dataclasses.fields(cls)]
+        if name not in valid:
+            raise ValueError(f"unknown model setting {key!r}; the keys of section {section!r} are "
+                             f"{', '.join(f'{section}.{n}' for n in valid)}")
+        sections.setdefault(section, {})[name] = _convert_value(key, value, hints[name])
+    for section, fields_ in sections.items():
+        changes[section] = dataclasses.replace(getattr(config, section), **fields_)
+    return dataclasses.replace(config, **changes)      # GenADConfig.__post_init__ validates the result
+
+
+_TRUE, _FALSE = ("true", "1", "yes"), ("false", "0", "no")
+
+
+def _convert_value(key: str, value: object, kind: object) -> object:
+    """``value`` as an instance of the annotation ``kind`` (strings parsed); ValueError naming ``key`` otherwise."""
+    origin, args = get_origin(kind), get_args(kind)
+    text = value.strip() if isinstance(value, str) else None
+    optional = origin in (Union, types.UnionType) and type(None) in args
+    if optional:
+        if value is None or (text is not None and text.lower() in ("none", "null")):
+            return None
+        rest = [a for a in args if a is not type(None)]
+        kind = rest[0] if len(rest) == 1 else Union[tuple(rest)]
+        origin, args = get_origin(kind), get_args(kind)
+    try:
+        if origin is Literal:
+            for choice in args:
+                if value == choice or (text is not None and text == str(choice)):
+                    return choice
+            raise ValueError
+        if origin is tuple:
+            items = [t.strip() for t in text.split(",") if t.strip()] if text is not None else list(value)
+            if len(args) == 2 and args[1] is Ellipsis:
+                item_kinds = [args[0]] * len(items)
+            elif len(items) == len(args):
+                item_kinds = list(args)
+            else:
+                raise ValueError
+            return tuple(_convert_value(key, item, k) for item, k in zip(items, item_kinds))
+        if kind is bool:
+            if isinstance(value, bool):
+                return value
+            if text is not None and text.lower() in _TRUE + _FALSE:
+                return text.lower() in _TRUE
+            raise ValueError
+        if kind is int:
+            if isinstance(value, int) and not isinstance(value, bool):
+                return value
+            if text is not None:
+                return int(text)
+            raise ValueError
+        if kind is float:
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                return float(value)
+            if text is not None:
+                return float(Fraction(text)) if "/" in text else float(text)
+            raise ValueError
+        if kind is str:
+            if isinstance(value, str):
+                return value
+            raise ValueError
+    except (ValueError, TypeError, ZeroDivisionError):
+        pass
+    else:
+        raise ValueError(f"model setting {key!r}: unsupported field type {kind!r}")
+    none = " or none" if optional else ""
+    raise ValueError(f"model setting {key!r}: cannot use {value!r}; expected {_describe(kind)}{none}")
+
+
+def _describe(kind: object) -> str:
+    origin, args = get_origin(kind), get_args(kind)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    if origin is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"comma-separated {_describe(args[0])}s"
+        return f"{len(args)} comma-separated values ({', '.join(_describe(a) for a in args)})"
+    if kind is bool:
+        return "a bool (true/false/1/0)"
+    return getattr(kind, "__name__", repr(kind))
 
 
 def preset(name: str) -> GenADConfig:

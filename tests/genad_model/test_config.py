@@ -71,3 +71,52 @@ def test_official_plan_l1_has_upstream_effective_weight():
     paper_losses = planning_loss(_trajectory(offsets), command,
                                  _targets(ego_future, torch.ones(b, t, dtype=torch.bool)), config=paper(), **_no_scene(b))
     assert paper_losses["plan.reg"].item() == pytest.approx(3 * upstream.item(), rel=1e-5)
+
+
+def test_apply_overrides_converts_text_to_each_field_type():
+    from genad_model.config import apply_overrides
+
+    base = tiny()
+    config = apply_overrides(base, {
+        "bev.use_ego_status": "true", "interaction.ego_agent_interaction": "0", "bev.dropout": "0",
+        "loss.plan_reg": "1/3", "geometry.x_range_m": "-29.06, 30.94", "backbone.depth": "18",
+        "backbone.pretrained_path": "none", "history_frames": "1", "trajectory.latent_dim": 16,
+        "loss.plan_collision_margin_m": [2.5, 1.0], "name": "tiny-ego"})
+    assert config.bev.use_ego_status is True and config.interaction.ego_agent_interaction is False
+    assert config.bev.dropout == 0.0 and isinstance(config.bev.dropout, float)
+    assert config.loss.plan_reg == 1 / 3
+    assert config.geometry.x_range_m == (-29.06, 30.94)
+    assert config.backbone.depth == 18 and config.backbone.pretrained_path is None
+    assert config.history_frames == 1 and config.trajectory.latent_dim == 16 and config.name == "tiny-ego"
+    assert config.loss.plan_collision_margin_m == (2.5, 1.0)
+    # untouched fields and the input config are unchanged
+    assert config.map == base.map and config.bev.layers == base.bev.layers and not base.bev.use_ego_status
+    assert apply_overrides(base, {"backbone.pretrained_path": "w.pth"}).backbone.pretrained_path == "w.pth"
+    assert apply_overrides(base, {}) == base
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("bev.nope", "1", r"unknown model setting 'bev\.nope'; the keys of section 'bev' are bev\.layers, .*bev\.use_ego_status"),
+    ("nope.layers", "1", r"no section 'nope'; sections are geometry, backbone, bev"),
+    ("bev", "1", r"'bev' is a section"),
+    ("bev.layers", "three", r"'bev\.layers': cannot use 'three'; expected int"),
+    ("bev.layers", "none", r"'bev\.layers': cannot use 'none'"),
+    ("bev.use_ego_status", "maybe", r"expected a bool"),
+    ("geometry.x_range_m", "1,2,3", r"expected 2 comma-separated values"),
+    ("backbone.depth", "101", r"expected one of 'tiny', 18, 34, 50"),
+    ("dim", "100", r"gru_layers × gru_hidden"),                   # validation runs again
+])
+def test_apply_overrides_refuses_unknown_keys_and_bad_values(key, value, message):
+    from genad_model.config import apply_overrides
+
+    with pytest.raises(ValueError, match=message):
+        apply_overrides(tiny(), {key: value})
+
+
+def test_paper_with_ego_status_builds_the_ego_mlp():
+    from genad_model.config import apply_overrides
+    from genad_model.model import GenAD
+
+    config = apply_overrides(paper(), {"bev.use_ego_status": "true"})
+    assert config.bev.use_ego_status and config.name == "paper"
+    assert GenAD(config).bev_encoder.ego_mlp is not None

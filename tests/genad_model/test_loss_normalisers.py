@@ -3,16 +3,22 @@ loss is the count-weighted combination of its samples' losses, and two simulated
 count, then the mean of the ranks' losses as gradient averaging takes it) equal one process over both."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 import torch
 
+import genad_model.losses.detection as detection_module
 import genad_model.losses.kl as kl_module
+import genad_model.losses.map as map_module
+import genad_model.losses.motion as motion_module
 import genad_model.losses.planning as planning_module
-from genad_model.config import tiny
+from genad_model.config import apply_overrides, tiny
 from genad_model.losses.kl import kl_loss
 from genad_model.losses.planning import planning_loss
+from genad_model.model import GenAD
+from genad_model.synthetic_batch import synthetic_batch
 from genad_model.trajectory_prior import PriorOutput
 from tests.genad_model.test_planning_loss import STEPS, _no_scene, _targets, _trajectory
 
@@ -23,8 +29,12 @@ class SimulatedRanks:
     """Runs the same loss code once per 'rank'; ``average_factor`` returns the mean over ranks of each call's
     count (call i of every rank pairs with call i of the others, as an all_reduce does), clamped to ≥ 1."""
 
-    def __init__(self, monkeypatch, module) -> None:
-        self.monkeypatch, self.module = monkeypatch, module
+    def __init__(self, monkeypatch, *modules) -> None:
+        self.monkeypatch, self.modules = monkeypatch, modules
+
+    def _patch(self, fn) -> None:
+        for module in self.modules:
+            self.monkeypatch.setattr(module, "average_factor", fn)
 
     def run(self, per_rank):
         recorded: list[list[float]] = []
@@ -33,7 +43,7 @@ class SimulatedRanks:
             recorded[-1].append(float(torch.as_tensor(count)))
             return torch.as_tensor(float(torch.as_tensor(count)), device=device).clamp(min=1.0)
 
-        self.monkeypatch.setattr(self.module, "average_factor", record)
+        self._patch(record)
         for fn in per_rank:
             recorded.append([])
             fn()
@@ -42,8 +52,7 @@ class SimulatedRanks:
         results = []
         for fn in per_rank:
             queue = iter(means)
-            self.monkeypatch.setattr(self.module, "average_factor",
-                                     lambda count, device: torch.tensor(max(next(queue), 1.0), device=device))
+            self._patch(lambda count, device, queue=queue: torch.tensor(max(next(queue), 1.0), device=device))
             results.append(fn())
         self.monkeypatch.undo()
         return results
@@ -115,3 +124,43 @@ def test_kl_is_the_sum_over_latents_over_the_global_count(monkeypatch, tokens):
     assert math.isclose(((ranks[0] + ranks[1]) / 2).item(), one.item(), rel_tol=1e-5)
     per_rank_means = (per_sample[0] + (per_sample[1] + per_sample[2]) / 2) / 2        # what per-rank means gave
     assert not math.isclose(per_rank_means.item(), one.item(), rel_tol=1e-3)
+
+
+def _rows_of(batch, rows: slice):
+    """Samples ``rows`` of a batch (every per-sample tensor and target list sliced)."""
+    t = batch.targets
+    targets = dataclasses.replace(t, **{f.name: (getattr(t, f.name)[rows]) for f in dataclasses.fields(t)})
+    return dataclasses.replace(batch, images=batch.images[rows], ego2img=batch.ego2img[rows],
+                               ego_motion=batch.ego_motion[rows], prev_valid=batch.prev_valid[rows],
+                               command=batch.command[rows], ego_state=batch.ego_state[rows],
+                               sample_seeds=batch.sample_seeds[rows], targets=targets)
+
+
+def test_two_simulated_ranks_train_the_whole_model_like_one_process(monkeypatch):
+    # Everything per-process by nature is switched off (frozen BatchNorm, no dropout); the VAE noise is keyed by
+    # sample_seeds. Then the ranks' averaged gradients equal the one-process gradient of the whole batch.
+    config = apply_overrides(tiny(), {"backbone.frozen_batchnorm": "true", "bev.dropout": "0",
+                                      "detection.dropout": "0", "map.dropout": "0", "interaction.dropout": "0",
+                                      "loss.score_threshold": "0", "interaction.map_score_threshold": "0",
+                                      "history_frames": "1"})
+    torch.manual_seed(0)
+    model = GenAD(config).train()
+    batch = dataclasses.replace(synthetic_batch(config, batch_size=2, seed=12), sample_seeds=torch.tensor([7, 8]))
+
+    def gradients(part):
+        model.zero_grad(set_to_none=True)
+        out = model(part)
+        out.loss.backward()
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        return out.loss.detach(), grads
+
+    one_loss, one = gradients(batch)
+    modules = (detection_module, map_module, motion_module, planning_module, kl_module)
+    ranks = SimulatedRanks(monkeypatch, *modules).run([lambda: gradients(_rows_of(batch, slice(0, 1))),
+                                                       lambda: gradients(_rows_of(batch, slice(1, 2)))])
+    assert math.isclose(((ranks[0][0] + ranks[1][0]) / 2).item(), one_loss.item(), rel_tol=1e-4)
+    assert set(one) == set(ranks[0][1]) == set(ranks[1][1])
+    for name, grad in one.items():
+        averaged = (ranks[0][1][name] + ranks[1][1][name]) / 2
+        scale = grad.abs().max().item()
+        assert (averaged - grad).abs().max().item() <= 1e-4 * scale + 1e-8, name

@@ -280,3 +280,20 @@ def test_the_batch_sample_seeds_drive_the_latent_noise():
     for b, seed in enumerate((5, 6)):
         expected = torch.randn(out.prior.z.shape[1:], generator=torch.Generator().manual_seed(seed))
         torch.testing.assert_close(eps[b], expected, rtol=0, atol=1e-4)
+
+
+def test_ego_status_switched_on_by_override_trains_with_per_frame_states():
+    from genad_model.config import apply_overrides
+
+    torch.manual_seed(0)
+    config = apply_overrides(tiny(), {"bev.use_ego_status": "true"})
+    model = GenAD(config).train()
+    batch = synthetic_batch(config, batch_size=2, seed=11)
+    assert batch.ego_state.shape == (2, config.history_frames + 1, 5)
+    out = model(batch)
+    _check_shapes(config, out, 2)
+    out.loss.backward()
+    for name, p in model.bev_encoder.ego_mlp.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+    with pytest.raises(ValueError, match="ego_state"):
+        model(dataclasses.replace(batch, ego_state=None))
