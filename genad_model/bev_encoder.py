@@ -53,8 +53,8 @@ class BEVEncoder(nn.Module):
     ``forward(features, ego2img, prev_bev, prev_valid, ego_motion, ego_state=None)``:
     features (B, 6, D, h, w) from the backbone; ego2img (B, 6, 4, 4) ego → pixels of the ``geometry.image_hw``
     input; prev_bev (B, N, D) or None; prev_valid (B,) bool (False: that sample runs without a previous BEV);
-    ego_motion (B, 3) (x m, y m, yaw rad) of this ego pose in the previous ego frame; ego_state (B, 5), used
-    (and required) only when ``bev.use_ego_status``.
+    ego_motion (B, 3) (x m, y m, yaw rad) of this ego pose in the previous ego frame; ego_state (B, 5) this frame's
+    (vx, vy, ax, ay, yaw rate) in its own ego frame, used (and required) only when ``bev.use_ego_status``.
     """
 
     def __init__(self, config: GenADConfig) -> None:
