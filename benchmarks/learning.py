@@ -60,7 +60,9 @@ def main() -> None:
     parser.add_argument("--val-scenes", type=int, default=10)
     parser.add_argument("--keyframes", type=int, default=20)
     parser.add_argument("--image-size", default="320x180")
-    parser.add_argument("--steps", type=int, default=400, help="optimiser steps per variant")
+    parser.add_argument("--steps", type=int, default=1000, help="optimiser steps of GenAD (the schedule's length)")
+    parser.add_argument("--ablation-steps", type=int, default=500,
+                        help="the ablations stop here, on the same schedule; GenAD is also scored at this step")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--workers", type=int, default=1, help="data-loader processes")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
@@ -79,29 +81,38 @@ def main() -> None:
     reports, timing = {}, {}
     for name in args.variants:
         run = args.out / f"run-{name}"
+        stop = args.steps if name == "genad" else args.ablation_steps
         model_cfg, train_cfg = build_configs("tiny", (), VARIANTS[name],
                                              {"steps": args.steps, "batch_size": args.batch_size,
                                               "workers": args.workers, "seed": args.seed,
-                                              "ckpt_every": args.steps}, None)
+                                              "ckpt_every": args.ablation_steps}, None)
         t0, c0 = time.perf_counter(), cpu_seconds()
-        train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg, resume=(run / "last.pt").exists()))
-        model, ckpt = load_model(run / "last.pt")
-        path = args.out / f"predictions-{name}.json"
-        predict_to_file(model, shards, path, PredictSettings(split="val"),
-                        prediction_meta(model.config, shards, int(ckpt["step"]), str(run / "last.pt"), "mean"))
-        timing[NAMES[name]] = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0}
-        reports[NAMES[name]] = score_file(path, shards, "val", protocols)
-        print(f"{NAMES[name]}: {timing[NAMES[name]]['wall_s']:.0f} s wall, {timing[NAMES[name]]['cpu_s']:.0f} CPU-s")
+        train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg, resume=(run / "last.pt").exists(),
+                      stop_after=stop))
+        seconds = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0, "steps": stop}
+        checkpoints = [(stop, run / "last.pt")]
+        if name == "genad" and args.ablation_steps < stop:
+            checkpoints.insert(0, (args.ablation_steps, run / "checkpoints" / f"step-{args.ablation_steps}.pt"))
+        for step, ckpt_path in checkpoints:
+            label = f"{NAMES[name]} @ {step} steps"
+            model, ckpt = load_model(ckpt_path)
+            path = args.out / f"predictions-{name}-{step}.json"
+            predict_to_file(model, shards, path, PredictSettings(split="val"),
+                            prediction_meta(model.config, shards, int(ckpt["step"]), str(ckpt_path), "mean"))
+            reports[label] = score_file(path, shards, "val", protocols)
+        timing[NAMES[name]] = seconds
+        print(f"{NAMES[name]}: {seconds['wall_s']:.0f} s wall, {seconds['cpu_s']:.0f} CPU-s")
     for label, name in (("constant velocity", "constant-velocity"), ("ego-MLP", "ego-mlp")):
         path = args.out / f"predictions-{name}.json"
         write_baseline(name, shards, path, seed=args.seed)
         reports[label] = score_file(path, shards, "val", protocols)
     table = comparison_table(reports, protocols)
-    settings = (f"tiny, {args.steps} steps × global batch {args.batch_size}, seed {args.seed}, world "
+    settings = (f"tiny, GenAD {args.steps} steps, ablations {args.ablation_steps} steps of the same schedule, "
+                f"global batch {args.batch_size}, seed {args.seed}, world "
                 f"{args.train_scenes}+ train / {args.val_scenes}+ val scenes × {args.keyframes} keyframes at "
                 f"{args.image_size}")
-    lines = ["# Learning benchmark", "", settings, "", table, "", "| run | wall s | CPU s |", "|---|---|---|"]
-    lines += [f"| {k} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |" for k, v in timing.items()]
+    lines = ["# Learning benchmark", "", settings, "", table, "", "| run | steps | wall s | CPU s |", "|---|---|---|---|"]
+    lines += [f"| {k} | {v['steps']} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |" for k, v in timing.items()]
     (args.out / "learning.md").write_text("\n".join(lines) + "\n")
     (args.out / "learning.json").write_text(json.dumps({"settings": vars(args) | {"out": str(args.out)},
                                                         "timing": timing,

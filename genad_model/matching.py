@@ -51,6 +51,10 @@ def match_detections(cls_logits: torch.Tensor, box_codes: torch.Tensor, gt_boxes
         return hungarian(detection_cost(cls_logits.float(), box_codes.float(), gt_boxes.float(), gt_labels, loss))
 
 
+#: Normalised L1 by which each later equivalent ordering must beat an earlier one to be chosen (see map_cost).
+ORDERING_TIE_BREAK = 1e-5
+
+
 def ordering_indices(points: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Index tables (2P, P) of the equivalent orderings: for an open polyline rows 0 (forward) and 1
     (reversed); for a closed ring rows k < P = forward start at point k, rows P + k = reversed start at k."""
@@ -88,7 +92,12 @@ def map_cost(cls_logits: torch.Tensor, points_hat: torch.Tensor, gt_orderings_ha
     cls = focal_cost(cls_logits, gt_labels, loss.focal_alpha, loss.focal_gamma)
     distance = torch.cdist(points_hat.flatten(1), gt_orderings_hat.flatten(2).flatten(0, 1), p=1).view(v, n, s)
     distance = distance.masked_fill(~gt_valid[None], float("inf"))
-    pts, ordering = distance.min(-1)
+    # Equivalent orderings often tie exactly (e.g. a collapsed prediction is as far from a line as from its
+    # reverse); rounding would then decide, and differ between batch sizes or processes. A bias of
+    # ORDERING_TIE_BREAK per ordering index makes the lowest index win a near-tie; the chosen cost is unbiased.
+    bias = torch.arange(s, device=distance.device, dtype=distance.dtype) * ORDERING_TIE_BREAK
+    ordering = (distance + bias).argmin(-1)
+    pts = torch.gather(distance, -1, ordering[..., None]).squeeze(-1)
     return loss.map_match_cls * cls + loss.map_match_pts * pts, ordering
 
 

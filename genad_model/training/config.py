@@ -21,6 +21,7 @@ class TrainConfig:
     backbone_lr_mult: float = 0.1        # the ResNet (``backbone.resnet.*``) only; the FPN keeps the full lr
     weight_decay: float = 0.01           # on every parameter (norms, biases and embeddings included)
     betas: tuple[float, float] = (0.9, 0.999)
+    adam_eps: float = 1e-8
     grad_clip: float = 35.0              # L2 norm over all parameters; 0 disables
     warmup_iters: int = 500
     warmup_ratio: float = 1.0 / 3.0      # the warm-up starts at lr · warmup_ratio

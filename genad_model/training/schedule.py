@@ -42,7 +42,8 @@ def build_optimizer(model: nn.Module, config: TrainConfig, steps_per_epoch: int,
                     ) -> tuple[torch.optim.AdamW, torch.optim.lr_scheduler.LambdaLR]:
     """AdamW over the two groups and the per-iteration scheduler (call ``scheduler.step()`` after each step)."""
     groups = [g for g in parameter_groups(model, config) if g["params"]]
-    optimizer = torch.optim.AdamW(groups, lr=config.lr, betas=config.betas, weight_decay=config.weight_decay)
+    optimizer = torch.optim.AdamW(groups, lr=config.lr, betas=config.betas, eps=config.adam_eps,
+                                  weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda it: lr_factor(it, steps_per_epoch, epochs, config))
     return optimizer, scheduler

@@ -2,7 +2,13 @@
 
 It holds by construction: each process takes a contiguous slice of every global batch, every sample's
 randomness is keyed by the sample, and every loss normaliser is a global count. Batch norm must be frozen and
-dropout off, because those are per-process by nature (docs/training.md)."""
+dropout off, because those are per-process by nature (docs/training.md).
+
+The optimiser runs with Adam's eps at 1e-3 instead of 1e-8. The processes sum the same gradients in another
+order, so they agree to float rounding (~1e-7 relative); Adam divides each gradient element by its own
+magnitude plus eps, and for elements near 1e-8 (there are always some) that turns rounding into parameter
+differences up to 2·lr. With eps 1e-3 the update is a smooth function of the gradient, and the parameters
+after a few steps show what DDP is responsible for: whether the gradients are those of one process."""
 from __future__ import annotations
 
 import os
@@ -19,7 +25,8 @@ from genad_model.training.checkpoint import load_checkpoint
 REPO = Path(__file__).resolve().parents[3]
 SETTINGS = ["--set", "backbone.frozen_batchnorm=true", "--set", "bev.dropout=0", "--set", "detection.dropout=0",
             "--set", "map.dropout=0", "--set", "interaction.dropout=0"]
-COMMON = ["--steps", "3", "--batch-size", "2", "--workers", "0", "--threads", "1", "--no-progress", *SETTINGS]
+COMMON = ["--steps", "3", "--batch-size", "2", "--workers", "0", "--threads", "1", "--no-progress",
+          "--set", "train.adam_eps=1e-3", *SETTINGS]
 
 
 def _free_port() -> int:
@@ -44,7 +51,7 @@ def test_two_processes_equal_one_process_with_the_same_global_batch(tiny_shards,
     assert ddp["world_size"] == 2 and one["world_size"] == 1 and ddp["step"] == one["step"] == 3
     for name, value in one["model"].items():
         other = ddp["model"][name]
-        assert torch.allclose(value, other, rtol=1e-4, atol=1e-6), (name, (value - other).abs().max())
+        assert torch.allclose(value, other, rtol=1e-5, atol=1e-7), (name, (value - other).abs().max())
     # losses logged by rank 0 are the means over both processes, i.e. the one-process losses
     rows_ddp = list(csv.DictReader((tmp_path / "ddp" / "train.csv").open()))
     rows_one = list(csv.DictReader((tmp_path / "one" / "train.csv").open()))
