@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import csv
 import datetime
+import io
 import json
 import math
+import os
 import signal
 import time
 from dataclasses import dataclass, field
@@ -345,8 +347,9 @@ def _postfix(row: dict) -> str:
 
 
 class _CsvLog:
-    """train.csv: one row per step. The header is fixed by the first row written; on resume the rows after the
-    checkpoint's step are dropped (rewritten atomically) before appending."""
+    """train.csv: one row per step, each appended with a single ``write`` to a file opened for appending (a row is
+    either wholly there or not at all). The header is fixed by the first row. On resume the rows after the
+    checkpoint's step, and a torn last row, are dropped (the file is rewritten atomically) before appending."""
 
     def __init__(self, path: Path, resume_step: int) -> None:
         self.path = path
@@ -356,21 +359,28 @@ class _CsvLog:
                 rows = list(csv.reader(fh))
             if rows:
                 self.columns = rows[0]
-                kept = [r for r in rows[1:] if r and int(r[0]) <= resume_step]
-                text = "\n".join(",".join(r) for r in [rows[0], *kept]) + "\n"
-                write_bytes(path, text.encode())
-        self.fh = path.open("a", newline="")
-        self.writer = csv.writer(self.fh)
+                kept = [r for r in rows[1:] if len(r) == len(self.columns) and r[0].isdigit()
+                        and int(r[0]) <= resume_step]
+                write_bytes(path, _csv_text([rows[0], *kept]).encode())
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
 
     def write(self, row: dict) -> None:
+        lines = []
         if self.columns is None:
             self.columns = list(row) + [c for c in VAL_COLUMNS if c not in row]
-            self.writer.writerow(self.columns)
-        self.writer.writerow([_cell(row.get(c, "")) for c in self.columns])
-        self.fh.flush()
+            lines.append(self.columns)
+        lines.append([_cell(row.get(c, "")) for c in self.columns])
+        os.write(self.fd, _csv_text(lines).encode())
 
     def close(self) -> None:
-        self.fh.close()
+        os.close(self.fd)
+
+
+def _csv_text(rows: list[list[str]]) -> str:
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerows(rows)
+    return buffer.getvalue()
 
 
 def _cell(v) -> str:

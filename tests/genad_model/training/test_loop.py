@@ -170,3 +170,21 @@ def test_a_non_finite_loss_stops_with_the_breakdown_and_the_tokens(tiny_shards, 
     report = json.loads((tmp_path / "r" / "nonfinite.json").read_text())
     assert report["step"] == 1 and len(report["sample_tokens"]) == 2
     assert not (tmp_path / "r" / "last.pt").exists()
+
+
+def test_train_csv_resumes_at_the_checkpoint_and_drops_a_torn_row(tmp_path):
+    from genad_model.training.loop import _CsvLog
+
+    path = tmp_path / "train.csv"
+    log = _CsvLog(path, 0)
+    for step in (1, 2, 3):
+        log.write({"step": step, "loss": 1.0 / step})
+    log.close()
+    with path.open("a") as fh:
+        fh.write("4,0.2")                       # a row cut short by a kill
+    log = _CsvLog(path, 2)                      # the checkpoint is at step 2
+    log.write({"step": 3, "loss": 0.5})
+    log.close()
+    rows = list(csv.reader(path.open()))
+    assert rows[0][:2] == ["step", "loss"]
+    assert [r[:2] for r in rows[1:]] == [["1", "1"], ["2", "0.5"], ["3", "0.5"]]
