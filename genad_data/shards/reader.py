@@ -105,6 +105,12 @@ def _column_values(field: pa.Field, column: pa.Array) -> list:
     return [shaper(v) for v in column.to_pylist()]
 
 
+def typed_columns(table: pa.Table | pa.RecordBatch, columns: Sequence[str]) -> dict[str, list]:
+    """Per-row values of ``columns`` of a table read from the shards (e.g. one row group), typed as
+    :meth:`Shards.records` types them: numpy arrays shaped by the schema, lists of polylines, bytes, str."""
+    return {name: _column_values(SCHEMA.field(name), table.column(name)) for name in columns}
+
+
 class Shards:
     """A converted dataset: ``manifest.json`` and the Parquet shards it lists."""
 

@@ -23,8 +23,7 @@ import torch
 from torch.utils.data import Dataset
 
 from genad_data.classes import CAMERA_CHANNELS
-from genad_data.shards.reader import Shards, ShardError, _column_values
-from genad_data.shards.schema import SCHEMA
+from genad_data.shards.reader import Shards, ShardError, typed_columns
 from genad_model.training.data_config import DataConfig
 from genad_model.training.history import pad_history, select_history, window_motion
 from genad_model.training.images import decode_jpeg, photometric_distortion, resize_pad_rgb, scale_ego2img
@@ -146,7 +145,7 @@ class ShardDataset(Dataset):
         if f not in self._files:
             self._files[f] = pq.ParquetFile(self.index.files[f])
         table = self._files[f].read_row_group(g, columns=list(TRAINING_COLUMNS))
-        group = {name: _column_values(SCHEMA.field(name), table.column(name)) for name in TRAINING_COLUMNS}
+        group = typed_columns(table, TRAINING_COLUMNS)
         self._cache[key] = group
         while len(self._cache) > self.cache_row_groups:
             self._cache.popitem(last=False)
