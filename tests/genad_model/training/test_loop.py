@@ -27,7 +27,8 @@ def _spec(shards, out, **train_changes):
 @pytest.fixture(scope="module")
 def uninterrupted(tiny_shards, tmp_path_factory):
     out = tmp_path_factory.mktemp("run_full")
-    result = train(_spec(tiny_shards, out))
+    # validation at the last step: it must not disturb training (the resumed run below does not validate)
+    result = train(_spec(tiny_shards, out, val_every=STEPS))
     return out, result
 
 
@@ -35,8 +36,10 @@ def test_a_run_stopped_and_resumed_equals_an_uninterrupted_run_bit_for_bit(tiny_
     full_dir, full = uninterrupted
     assert full.step == STEPS and not full.stopped_early
     half = train(dataclasses.replace(_spec(tiny_shards, tmp_path), stop_after=STEPS // 2))
+    assert not (tmp_path / "val").exists()
     assert half.step == STEPS // 2 and half.stopped_early
     resumed = train(dataclasses.replace(_spec(tiny_shards, tmp_path), resume=True))
+    # (the full run validated at its last step; the resumed one did not: training is unaffected)
     assert resumed.step == STEPS
     a = load_checkpoint(full_dir / "last.pt")["model"]
     b = load_checkpoint(tmp_path / "last.pt")["model"]
@@ -66,6 +69,12 @@ def test_the_run_folder_holds_config_csv_and_loadable_checkpoints(uninterrupted)
     terms = [k for k in rows[0] if k.split(".")[0] in ("det", "map", "motion", "plan") or k == "kl"]
     for r in rows:                     # the total is the sum of the logged terms (to the CSV's 6 digits)
         assert float(r["loss"]) == pytest.approx(sum(float(r[k]) for k in terms), rel=1e-4)
+    # the last step was validated in-process: its metrics are in the CSV and in val/step-4/
+    assert rows[-1]["val_l2_3s"] != "" and float(rows[-1]["val_l2_3s"]) > 0
+    assert all(r["val_l2_3s"] == "" for r in rows[:-1])
+    metrics = json.loads((out / "val" / f"step-{STEPS}" / "metrics.json").read_text())
+    assert float(rows[-1]["val_l2_3s"]) == pytest.approx(metrics["genad"]["planning"]["l2_at_3s"], rel=1e-5)
+    assert float(rows[-1]["val_map_mAP"]) == pytest.approx(metrics["genad"]["map"]["map.mean"], rel=1e-5, abs=1e-9)
     # warm-up: lr rises from lr/3 over the first 20 iterations
     assert float(rows[0]["lr"]) == pytest.approx(1e-3 / 3, rel=1e-4)
     assert float(rows[1]["lr"]) == pytest.approx(1e-3 * (1 - (1 - 1 / 20) * 2 / 3), rel=1e-4)
