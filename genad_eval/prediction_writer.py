@@ -36,7 +36,7 @@ from genad_eval.predictions import (
     NUM_STEPS,
     VERSION,
     PredictionError,
-    _fmt,
+    _array,
     _sample,
     _tables,
     _unpack,
@@ -196,17 +196,12 @@ class PredictionWriter:
         ``rows`` (a field name) ``where`` is a list and errors name the row: ``where[i].rows``."""
         field = f"{where}[*].{rows}" if rows else where
         try:
-            arr = np.asarray(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise PredictionError(f"{field}: expected numbers of shape {_fmt(shape)}") from None
-        if arr.ndim != len(shape) or any(s != -1 and a != s for a, s in zip(arr.shape, shape)):
-            raise PredictionError(f"{field}: expected shape {_fmt(shape)}, got {list(arr.shape)}")
-        finite = np.isfinite(arr)
-        if not finite.all():
-            if rows:
-                i = int(np.flatnonzero(~finite.reshape(len(arr), -1).all(axis=1))[0])
-                raise PredictionError(f"{where}[{i}].{rows}: NaN or inf")
-            raise PredictionError(f"{where}: NaN or inf")
+            arr = _array(value, shape, field)          # the reader's own shape and finiteness check
+        except PredictionError as exc:
+            if not (rows and str(exc).endswith("NaN or inf")):
+                raise
+            bad = ~np.isfinite(np.asarray(value, dtype=np.float64)).reshape(len(value), -1).all(axis=1)
+            raise PredictionError(f"{where}[{int(np.flatnonzero(bad)[0])}].{rows}: NaN or inf") from None
         return np.ascontiguousarray(self._rounded(arr))
 
     def _rounded(self, arr: np.ndarray) -> np.ndarray:

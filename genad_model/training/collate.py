@@ -16,9 +16,6 @@ from genad_model.batch import Batch, Targets
 from genad_model.training.gridmask import GridMask
 from genad_model.training.images import IMAGE_MEAN_RGB, IMAGE_STD_RGB
 
-_TARGET_LISTS = ("boxes", "labels", "agent_future_xy", "agent_future_mask", "map_points", "map_labels", "map_closed")
-
-
 @dataclass(frozen=True)
 class LoaderBatch:
     """B samples on the host (shapes as ``genad_model.batch.Batch``; F frames, 6 cameras, H × W input).
@@ -27,8 +24,7 @@ class LoaderBatch:
       bottom/right; ``image_hw`` (B, F, 6, 2) int64: (h, w) of each image inside its padding;
     - ``ego2img`` (B, F, 6, 4, 4), ``ego_motion`` (B, F, 3), ``ego_state`` (B, F, 5) float32; ``prev_valid``
       (B, F) bool; ``command`` (B,) int64;
-    - targets: ``boxes`` … ``map_closed`` lists of B tensors, ``ego_future_xy`` (B, T, 2), ``ego_future_mask``
-      (B, T) (as ``genad_model.batch.Targets``);
+    - ``targets``: the training targets on the host (``genad_model.batch.Targets``);
     - ``sample_tokens`` (B,) str; ``sample_keys`` (B,) int64: each sample's 63-bit key (seed, epoch, index).
     """
 
@@ -39,15 +35,7 @@ class LoaderBatch:
     prev_valid: torch.Tensor
     command: torch.Tensor
     ego_state: torch.Tensor
-    boxes: list[torch.Tensor]
-    labels: list[torch.Tensor]
-    agent_future_xy: list[torch.Tensor]
-    agent_future_mask: list[torch.Tensor]
-    map_points: list[torch.Tensor]
-    map_labels: list[torch.Tensor]
-    map_closed: list[torch.Tensor]
-    ego_future_xy: torch.Tensor
-    ego_future_mask: torch.Tensor
+    targets: Targets
     sample_tokens: list[str]
     sample_keys: torch.Tensor
 
@@ -62,15 +50,10 @@ class LoaderBatch:
                 return value.pin_memory()
             if isinstance(value, list) and value and isinstance(value[0], torch.Tensor):
                 return [v.pin_memory() for v in value]
+            if isinstance(value, Targets):
+                return Targets(**{f.name: pin(getattr(value, f.name)) for f in fields(value)})
             return value
         return LoaderBatch(**{f.name: pin(getattr(self, f.name)) for f in fields(self)})
-
-    def targets(self, device: torch.device | str = "cpu") -> Targets:
-        """The training targets on ``device``."""
-        return Targets(**{name: [t.to(device, non_blocking=True) for t in getattr(self, name)]
-                          for name in _TARGET_LISTS},
-                       ego_future_xy=self.ego_future_xy.to(device, non_blocking=True),
-                       ego_future_mask=self.ego_future_mask.to(device, non_blocking=True))
 
     def to_batch(self, device: torch.device | str = "cpu", gridmask: GridMask | None = None,
                  with_targets: bool = True) -> Batch:
@@ -94,7 +77,7 @@ class LoaderBatch:
                      prev_valid=self.prev_valid.to(device, non_blocking=True),
                      command=self.command.to(device, non_blocking=True),
                      ego_state=self.ego_state.to(device, non_blocking=True),
-                     targets=self.targets(device) if with_targets else None,
+                     targets=self.targets.to(device) if with_targets else None,
                      sample_seeds=self.sample_keys.to(device, non_blocking=True))
 
 
@@ -114,11 +97,13 @@ def collate(samples: Sequence[dict[str, Any]]) -> LoaderBatch:
         ego2img=stack("ego2img", torch.float32), ego_motion=stack("ego_motion", torch.float32),
         prev_valid=stack("prev_valid", torch.bool), command=stack("command", torch.int64),
         ego_state=stack("ego_state", torch.float32),
-        boxes=listed("boxes", torch.float32), labels=listed("labels", torch.int64),
-        agent_future_xy=listed("agent_future_xy", torch.float32),
-        agent_future_mask=listed("agent_future_mask", torch.bool),
-        map_points=listed("map_points", torch.float32), map_labels=listed("map_labels", torch.int64),
-        map_closed=listed("map_closed", torch.bool),
-        ego_future_xy=stack("ego_future_xy", torch.float32), ego_future_mask=stack("ego_future_mask", torch.bool),
+        targets=Targets(
+            boxes=listed("boxes", torch.float32), labels=listed("labels", torch.int64),
+            agent_future_xy=listed("agent_future_xy", torch.float32),
+            agent_future_mask=listed("agent_future_mask", torch.bool),
+            map_points=listed("map_points", torch.float32), map_labels=listed("map_labels", torch.int64),
+            map_closed=listed("map_closed", torch.bool),
+            ego_future_xy=stack("ego_future_xy", torch.float32),
+            ego_future_mask=stack("ego_future_mask", torch.bool)),
         sample_tokens=[str(s["sample_token"]) for s in samples],
         sample_keys=torch.tensor([int(s["sample_key"]) for s in samples], dtype=torch.int64))

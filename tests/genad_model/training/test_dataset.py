@@ -142,4 +142,4 @@ def test_a_worker_process_loads_the_same_batch(tiny_shards):
     here = collate([ds[k] for k in keys])
     assert torch.equal(from_worker.images, here.images) and from_worker.sample_tokens == here.sample_tokens
     assert torch.equal(from_worker.sample_keys, here.sample_keys)
-    assert all(torch.equal(a, b) for a, b in zip(from_worker.map_points, here.map_points))
+    assert all(torch.equal(a, b) for a, b in zip(from_worker.targets.map_points, here.targets.map_points))
