@@ -22,7 +22,7 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, image_size: str, 
     """Synthesise, convert, train, predict, score and draw; prints where everything is."""
     import time
 
-    from genad_data.atomic_io import write_bytes, write_json
+    from genad_data.atomic_io import write_bytes
     from genad_data.convert.pipeline import ConvertConfig, convert
     from genad_data.drawing import encode_png
     from genad_data.nuscenes.tables import NuScenesTables

@@ -22,8 +22,8 @@ import numpy as np
 from genad_data.classes import DETECTION_CLASSES, MAP_CLASSES
 from genad_eval import map_ap
 from genad_eval.frames import eval_from_ego, gt_plan_path, points_to, yaws_to
-from genad_eval.map_ap import clip_gt_map
 from genad_eval.ground_truth import SampleGT, load_ground_truth
+from genad_eval.map_ap import clip_gt_map
 from genad_eval.prediction_writer import shards_meta, write_predictions
 from genad_eval.predictions import FORMAT, VERSION
 

@@ -65,9 +65,8 @@ import numpy as np
 import shapely
 
 from genad_data.classes import MAP_CLASSES
-from genad_data.map_cut import RING_MARGIN_M
+from genad_data.map_cut import RING_MARGIN_M, cut_map
 from genad_data.polylines import resample_polylines
-from genad_data.map_cut import cut_map
 from genad_eval.frames import eval_from_ego, points_to
 from genad_eval.ground_truth import SampleGT
 from genad_eval.predictions import MapPredictions

@@ -109,8 +109,8 @@ import numpy as np
 import shapely
 
 from genad_data.classes import CATEGORIES, CATEGORY_TO_DETECTION
-from genad_data.polylines import resample_polylines
 from genad_data.frames import wrap_angle
+from genad_data.polylines import resample_polylines
 from genad_eval.ground_truth import SampleGT
 
 NUM_STEPS: Final = 6

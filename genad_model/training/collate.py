@@ -16,6 +16,7 @@ from genad_model.batch import Batch, Targets
 from genad_model.training.gridmask import GridMask
 from genad_model.training.images import IMAGE_MEAN_RGB, IMAGE_STD_RGB
 
+
 @dataclass(frozen=True)
 class LoaderBatch:
     """B samples on the host (shapes as ``genad_model.batch.Batch``; F frames, 6 cameras, H × W input).

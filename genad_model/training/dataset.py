@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import Dataset
 
 from genad_data.classes import CAMERA_CHANNELS
-from genad_data.shards.reader import Shards, ShardError, typed_columns
+from genad_data.shards.reader import ShardError, Shards, typed_columns
 from genad_model.training.data_config import DataConfig
 from genad_model.training.history import pad_history, select_history, window_motion
 from genad_model.training.images import decode_jpeg, photometric_distortion, resize_pad_rgb, scale_ego2img

@@ -14,8 +14,17 @@ import torch
 from genad_data.shards.reader import ShardError, Shards
 from genad_model.config import preset
 from genad_model.model import GenAD
-from genad_model.training.data import (IMAGE_MEAN_RGB, IMAGE_STD_RGB, DataConfig, GridMask, ShardDataset, ShardIndex,
-                                       collate, sample_key, worker_init)
+from genad_model.training.data import (
+    IMAGE_MEAN_RGB,
+    IMAGE_STD_RGB,
+    DataConfig,
+    GridMask,
+    ShardDataset,
+    ShardIndex,
+    collate,
+    sample_key,
+    worker_init,
+)
 from genad_model.training.history import relative_motion
 from genad_model.training.targets import ego_state
 

@@ -11,11 +11,11 @@ differences up to 2·lr. With eps 1e-3 the update is a smooth function of the gr
 after a few steps show what DDP is responsible for: whether the gradients are those of one process."""
 from __future__ import annotations
 
+import csv
 import os
 import socket
 import subprocess
 import sys
-import csv
 from pathlib import Path
 
 import torch

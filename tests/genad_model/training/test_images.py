@@ -5,8 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from genad_model.training.images import (decode_jpeg, photometric_distortion, resize_pad_rgb, resized_hw,
-                                         scale_ego2img)
+from genad_model.training.images import decode_jpeg, photometric_distortion, resize_pad_rgb, resized_hw, scale_ego2img
 
 
 def front_camera_ego2img(f: float = 1000.0, cx: float = 800.0, cy: float = 450.0) -> np.ndarray:

@@ -110,9 +110,9 @@ def test_recurrent_prediction_equals_the_window_forward_for_the_third_keyframe(t
     """predict caches each keyframe's BEV: the network output for keyframe t must equal a forward over the
     window (t-2, t-1, t) in eval mode, where the first frame of the window has no previous BEV — that holds
     for t = 1 (a two-frame window from the scene's start)."""
+    from genad_data.shards.reader import Shards
     from genad_model.training.data import DataConfig, ShardDataset, collate
     from genad_model.training.predict import load_model, scene_sequences
-    from genad_data.shards.reader import Shards
 
     out, _ = uninterrupted
     model, _ = load_model(out / "last.pt")

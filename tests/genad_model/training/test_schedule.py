@@ -2,7 +2,6 @@
 import math
 
 import pytest
-import torch
 
 from genad_model.config import preset
 from genad_model.model import GenAD
