@@ -19,6 +19,9 @@ from genad_data.shards.show import BEV_X_M, BEV_Y_M, CAMERA_GRID, PX_PER_M, bev_
 from genad_eval.predictions import SamplePrediction
 
 PLAN_COLOR = (255, 255, 0)
+#: The part of ``genad-data show``'s bird's-eye view drawn here (ego frame, m): the perception range and a margin.
+VIEW_X_M = (-22.0, 42.0)
+VIEW_Y_M = (-24.0, 24.0)
 OUTLINE = (255, 255, 255)
 
 
@@ -41,8 +44,9 @@ def prediction_bev(kf: Keyframe, prediction: SamplePrediction, score_threshold: 
         for lab, score, points in zip(prediction.map.label, prediction.map.score, prediction.map.points):
             if score >= score_threshold:
                 q = _px(points)
-                cv2.polylines(image, [q], False, OUTLINE, 4, cv2.LINE_AA)
-                cv2.polylines(image, [q], False, MAP_COLORS[MAP_CLASSES[int(lab)]], 2, cv2.LINE_AA)
+                cv2.polylines(image, [q], False, MAP_COLORS[MAP_CLASSES[int(lab)]], 1, cv2.LINE_AA)
+                for point in q:
+                    cv2.circle(image, tuple(int(v) for v in point), 2, OUTLINE, -1, cv2.LINE_AA)
     agents = prediction.agents
     keep = _kept_agents(prediction, score_threshold)
     if len(keep):
@@ -57,9 +61,14 @@ def prediction_bev(kf: Keyframe, prediction: SamplePrediction, score_threshold: 
             cv2.polylines(image, [q], True, OUTLINE, 4, cv2.LINE_AA)
             cv2.polylines(image, [q], True, color, 2, cv2.LINE_AA)
     if prediction.plan is not None:
-        cv2.polylines(image, [_px(np.vstack([[0.0, 0.0], prediction.plan]))], False, PLAN_COLOR, 3, cv2.LINE_AA)
-    label(image, "white-edged: predicted (score >= %.2f); plan cyan, true path magenta" % score_threshold,
-          (6, image.shape[0] - 10), 0.5)
+        plan = _px(np.vstack([[0.0, 0.0], prediction.plan]))
+        cv2.polylines(image, [plan], False, PLAN_COLOR, 3, cv2.LINE_AA)
+        for point in plan[1:]:
+            cv2.circle(image, tuple(int(v) for v in point), 4, PLAN_COLOR, -1, cv2.LINE_AA)
+    (r0, c0), (r1, c1) = _px([[VIEW_X_M[1], VIEW_Y_M[1]]])[0][::-1], _px([[VIEW_X_M[0], VIEW_Y_M[0]]])[0][::-1]
+    image = np.ascontiguousarray(image[r0:r1, c0:c1])
+    label(image, f"predicted (>= {score_threshold:.2f}): white-edged boxes,", (6, image.shape[0] - 28), 0.42)
+    label(image, "dotted map, plan cyan; true path magenta", (6, image.shape[0] - 10), 0.42)
     return image
 
 
