@@ -3,7 +3,7 @@
 (a) a trainval-sized synthetic set without images (850 scenes × 40 keyframes; target: under 5 minutes on
     2 cores with peak RSS under 6 GB), (b) a set with 1600×900 images (JPEG bytes copied, no re-encoding).
 
-    python benchmarks/bench_convert.py --dataroot /tmp/trainval            # (a) on an existing synth set
+    python benchmarks/bench_convert.py --dataroot synth_trainval           # (a) on an existing synth set
     python benchmarks/bench_convert.py --images --scenes 10                 # (b) synthesises 10 scenes first
 
 Without ``--dataroot`` the input set is synthesised first (that part is not timed).

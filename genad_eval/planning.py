@@ -1,6 +1,6 @@
 """Planning metrics: L2 and collision rate of the planned ego path, in every published convention.
 
-Written from the specification in ``/work/shared/reference/metrics.md`` (§0–§2, §6, §7); no upstream code.
+Written from the specification in ``../shared/reference/metrics.md`` (beside the repository) (§0–§2, §6, §7); no upstream code.
 
 Time base: 6 future steps at t = 0.5 … 3.0 s; the horizon T ∈ {1, 2, 3} s ends at step 2T (0-based index 2T − 1).
 Per horizon every protocol reports

@@ -143,7 +143,7 @@ def run_benchmark(settings: BenchmarkSettings) -> dict:
 
     # recurrent inference: one frame per sample with the previous BEV cached
     model.eval()
-    single = dataclasses.replace(_batch(cfg.replace(history_frames=0), batch_size, device, with_targets=False))
+    single = _batch(cfg.replace(history_frames=0), batch_size, device, with_targets=False)
     single = dataclasses.replace(single, prev_valid=torch.ones_like(single.prev_valid))
     with torch.no_grad(), autocast:
         prev = model(dataclasses.replace(single, prev_valid=torch.zeros_like(single.prev_valid))).bev

@@ -171,6 +171,7 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
         generator=torch.Generator().manual_seed(tcfg.seed),      # keeps the global RNG untouched
         prefetch_factor=4 if tcfg.workers else None, persistent_workers=False)
     gridmask = GridMask(p=tcfg.gridmask_p) if tcfg.gridmask_p > 0 else None
+    params = [p for p in model.parameters() if p.requires_grad]
     log = _CsvLog(out / "train.csv", step) if procs.is_main else None
     result = RunResult(step=step, total_steps=total_steps)
     signalled = _StopSignal()
@@ -193,7 +194,6 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
                 _report_nonfinite(out, step, output.losses, distributed.gather(loader_batch.sample_tokens, procs),
                                   procs)
             loss.backward()
-            params = [p for p in model.parameters() if p.requires_grad]
             if tcfg.grad_clip > 0:
                 grad_norm = float(torch.nn.utils.clip_grad_norm_(params, tcfg.grad_clip))
             else:
