@@ -132,7 +132,7 @@ def _busiest_keyframe(tables) -> str:
         future, token = 0, sample["next"]
         while token and future < 6:
             future, token = future + 1, tables.get("sample", token)["next"]
-        count = len(tables.annotations_of.get(sample["token"], []))
+        count = len(tables.annotation_tokens(sample["token"]))
         if future == 6 and count > best_count:
             best, best_count = sample["token"], count
     return best or tables.records["sample"][0]["token"]

@@ -10,7 +10,6 @@ converters share: malformed translations / quaternions raise ``DatasetError`` na
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 from genad_data.classes import LIDAR_CHANNEL
 from genad_data.frames import ground_pose, quaternion_to_matrix, quaternion_yaw, transform_matrix, wrap_angle
 from genad_data.nuscenes.can_bus import PoseMessages
+from genad_data.nuscenes.fields import field_problem, quaternion_value, vector_value
 from genad_data.nuscenes.tables import DatasetError, NuScenesTables
 from genad_data.shards.schema import COMMANDS, NUM_FUTURE, NUM_HISTORY
 
@@ -36,34 +36,18 @@ def table_path(tables: NuScenesTables, table: str) -> Path:
 
 
 def _field_error(tables: NuScenesTables, table: str, record: dict, field: str, problem: str) -> DatasetError:
-    return DatasetError(f"{table_path(tables, table)}: record {record.get('token')!r}: field {field!r} {problem}")
-
-
-def _is_finite_list(value: object, n: int) -> bool:
-    """A list of ``n`` finite JSON numbers: int or float, never a bool or a string such as "424.6" (pure
-    Python is quicker than numpy for 3 or 4 numbers)."""
-    return (isinstance(value, list) and len(value) == n
-            and all(type(v) in (float, int) and math.isfinite(v) for v in value))
+    return DatasetError(field_problem(table_path(tables, table), record, field, problem))
 
 
 def vector_field(tables: NuScenesTables, table: str, record: dict, field: str, n: int = 3) -> np.ndarray:
     """The field as ``n`` finite float64 values; ``DatasetError`` (file, token, field) otherwise."""
-    value = record.get(field)
-    if _is_finite_list(value, n):
-        return np.array(value, dtype=np.float64)
-    problem = "is missing" if field not in record else f"must be {n} finite numbers, got {value!r}"
-    raise _field_error(tables, table, record, field, problem)
+    return vector_value(table_path(tables, table), record, field, n)
 
 
 def quaternion_field(tables: NuScenesTables, table: str, record: dict, field: str = "rotation") -> np.ndarray:
     """The field as a quaternion [w, x, y, z] (as stored, not normalised); ``DatasetError`` if it is not
     4 finite numbers with a non-zero norm."""
-    value = record.get(field)
-    if _is_finite_list(value, 4) and sum(v * v for v in value) > 1e-24:
-        return np.array(value, dtype=np.float64)
-    problem = ("is missing" if field not in record else
-               f"must be a quaternion [w, x, y, z] of 4 finite numbers with non-zero norm, got {value!r}")
-    raise _field_error(tables, table, record, field, problem)
+    return quaternion_value(table_path(tables, table), record, field)
 
 
 def record_rotation(tables: NuScenesTables, table: str, record: dict) -> np.ndarray:

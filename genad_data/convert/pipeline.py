@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from genad_data.atomic_io import replace, swap_folders, write_json
-from genad_data.classes import LOCATIONS
+from genad_data.classes import CAMERA_CHANNELS, LIDAR_CHANNEL, LOCATIONS
 from genad_data.convert.boxes import box_columns
 from genad_data.convert.cameras import VERIFY_IMAGES, camera_columns
 from genad_data.convert.ego import ego_columns, keyframe_ego2global
@@ -276,7 +276,8 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
     t0 = time.time()
     out = Path(cfg.out_dir)
     mode = _output_mode(cfg, out)
-    tables = NuScenesTables.load(cfg.dataroot, cfg.version, check_references=not cfg.skip_bad)
+    tables = NuScenesTables.load(cfg.dataroot, cfg.version, check_references=not cfg.skip_bad, sweeps=False,
+                                 channels=(LIDAR_CHANNEL, *CAMERA_CHANNELS))
     splits = scene_splits(cfg.dataroot, cfg.version, cfg.splits_file)
     scenes = sorted(tables.records["scene"], key=lambda s: s["name"])
     unknown = [s["name"] for s in scenes if s["name"] not in splits]
@@ -467,7 +468,7 @@ def _stop_on_signals() -> Iterator[None]:
 def _new_manifest(cfg: ConvertConfig, tables: NuScenesTables, planned: int) -> dict:
     return {"format": MANIFEST_FORMAT, "schema_version": SCHEMA_VERSION, "complete": False, "planned_shards": planned,
             "source": {"dataroot": str(cfg.dataroot), "version": cfg.version, "split": cfg.split,
-                       "tables": {name: len(recs) for name, recs in tables.records.items()}},
+                       "tables": dict(tables.counts)},
             "settings": cfg.settings(), "shards": [],
             "skipped": {"not_in_split": [], "scenes": [], "samples": [], "counts": {}}}
 

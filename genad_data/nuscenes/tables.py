@@ -12,12 +12,18 @@ skipped and counted rather than converted without it.
 """
 from __future__ import annotations
 
-import json
+from array import array
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
 from operator import itemgetter
 from pathlib import Path
 
+import numpy as np
+
+from genad_data.nuscenes.annotations import AnnotationTable
+from genad_data.nuscenes.errors import DatasetError
+from genad_data.nuscenes.json_chunks import JSONFileError, iter_record_chunks
 from genad_data.nuscenes.schema import (
     BOOL,
     FIELD_KINDS,
@@ -31,10 +37,6 @@ from genad_data.nuscenes.schema import (
     TOKEN,
     VALUE,
 )
-
-
-class DatasetError(ValueError):
-    """Bad nuScenes-format input; the message names the file, the record and the field."""
 
 
 _MISSING = object()
@@ -86,12 +88,14 @@ def _problem(path: Path, record: dict, fld: str, kind: str) -> str:
     return f"{path}: record {record.get('token')!r}: field {fld!r} {what}"
 
 
-def _check_records(path: Path, table: str, records: list) -> tuple[dict[str, dict], list[tuple[dict, str]]]:
+def _check_records(path: Path, table: str, records: list,
+                   offset: int = 0) -> tuple[dict[str, dict], list[tuple[dict, str]]]:
     """(token → good record, [(bad record, its first problem)]) of a table against ``FIELD_KINDS``. A record
     that is not an object, has no valid token or repeats a token is an error here (nothing could refer to it)."""
     if not set(map(type, records)) <= {dict}:
         i, rec = next((i, r) for i, r in enumerate(records) if type(r) is not dict)
-        raise DatasetError(f"{path}: record {i} is not a JSON object (got {type(rec).__name__} {rec!r:.60})")
+        raise DatasetError(f"{path}: record {offset + i} is not a JSON object (got {type(rec).__name__} "
+                          f"{rec!r:.60})")
     index = {} if _bad_field(TOKEN, records, "token") else dict(zip(map(itemgetter("token"), records), records))
     if len(index) != len(records) or "" in index:
         seen: set[str] = set()
@@ -99,9 +103,10 @@ def _check_records(path: Path, table: str, records: list) -> tuple[dict[str, dic
             value = rec.get("token", _MISSING)
             if not _kind_ok(TOKEN, value):
                 what = "is missing" if value is _MISSING else f"must be {_EXPECTED[TOKEN]}, got {value!r}"
-                raise DatasetError(f"{path}: record {i}: field 'token' {what}")
+                raise DatasetError(f"{path}: record {offset + i}: field 'token' {what}")
             if value in seen:
-                raise DatasetError(f"{path}: record {value!r}: field 'token' is not unique (record {i} repeats it)")
+                raise DatasetError(f"{path}: record {value!r}: field 'token' is not unique (record {offset + i} "
+                                  f"repeats it)")
             seen.add(value)
     bad_fields = [(f, k) for f, k in FIELD_KINDS[table].items() if f != "token" and _bad_field(k, records, f)]
     bad = []
@@ -114,48 +119,66 @@ def _check_records(path: Path, table: str, records: list) -> tuple[dict[str, dic
     return index, bad
 
 
+#: Tables read a block at a time and kept compactly: the real trainval has ~2.6 M sample_data and ego_pose
+#: records (most of them sweeps, which no shard column reads) and ~1.2 M annotations.
+STREAMED_TABLES: tuple[str, ...] = ("sample_data", "ego_pose", "sample_annotation")
+#: What a streamed table refers to is loaded before it.
+LOAD_ORDER: tuple[str, ...] = tuple(t for t in TABLES if t not in STREAMED_TABLES) + STREAMED_TABLES
+
+
 @dataclass
 class NuScenesTables:
-    """All tables of ``<dataroot>/<version>/`` with token indexes and the reverse links the devkit adds."""
+    """All tables of ``<dataroot>/<version>/`` with token indexes and the reverse links the devkit adds.
+
+    ``records[table]`` holds the good records in file order, as dicts, but for two tables: ``sample_annotation``
+    is an ``AnnotationTable`` (columns; indexing it rebuilds a record dict) and, unless loaded with ``sweeps``,
+    ``sample_data`` holds only the keyframe records (of ``channels``) and ``ego_pose`` only the poses they name.
+    ``counts`` has the number of good records of every table file, sweeps included.
+    """
 
     dataroot: Path
     version: str
-    records: dict[str, list[dict]] = field(default_factory=dict)
-    by_token: dict[str, dict[str, dict]] = field(default_factory=dict)
+    records: dict[str, Sequence[dict]] = field(default_factory=dict)
+    by_token: dict[str, Mapping[str, dict]] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
     #: table → token → problem, for the records set aside by a lenient load.
     bad: dict[str, dict[str, str]] = field(default_factory=dict)
     #: sample token → the problems of its bad sample_data / sample_annotation records (lenient load).
     sample_problems: dict[str, list[str]] = field(default_factory=dict)
 
     @classmethod
-    def load(cls, dataroot: Path | str, version: str, check_references: bool = True) -> "NuScenesTables":
+    def load(cls, dataroot: Path | str, version: str, check_references: bool = True, sweeps: bool = True,
+             channels: Collection[str] | None = None) -> "NuScenesTables":
         """Load, check and index the tables. With ``check_references`` a bad record or a dangling token
-        raises (see ``dangling``); without, bad records of ``SKIPPABLE_TABLES`` are set aside (see above)."""
+        raises; without, bad records of ``SKIPPABLE_TABLES`` are set aside (see the module docstring).
+        ``sweeps=False`` keeps only keyframe sample_data (and, with ``channels``, only those channels') and
+        their ego poses; every record is checked either way."""
         root = Path(dataroot)
         if not (root / version).is_dir():
             raise DatasetError(f"{root / version}: no such version folder (is --version right?)")
         out = cls(root, version)
-        for name in TABLES:
-            path = root / version / f"{name}.json"
+        out.sweeps, out.channels = sweeps, (None if channels is None else frozenset(channels))
+        for name in LOAD_ORDER:
+            path = out.path_of(name)
             if not path.exists():
                 raise DatasetError(f"{path}: table {name!r} is missing")
-            try:
-                records = json.loads(path.read_text())
-            except json.JSONDecodeError as exc:
-                raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
-            except (OSError, UnicodeDecodeError) as exc:
-                raise DatasetError(f"{path}: cannot read the table ({exc})") from exc
-            if not isinstance(records, list):
-                raise DatasetError(f"{path}: expected a JSON list of records")
-            index, bad = _check_records(path, name, records)
-            out.records[name] = list(index.values()) if bad else records
-            out.by_token[name] = index
             out.bad[name] = {}
-            for rec, problem in bad:
-                out._set_aside(name, rec, problem, strict=check_references)
+        strict = check_references
+        try:
+            for name in LOAD_ORDER:
+                if name == "sample_data":
+                    out._load_sample_data(strict)
+                elif name == "ego_pose":
+                    out._load_ego_poses(strict)
+                elif name == "sample_annotation":
+                    out._load_annotations(strict)
+                else:
+                    out._load_dict_table(name, strict)
+        except JSONFileError as exc:
+            raise DatasetError(str(exc)) from None
         out._link()
-        if check_references:
-            problems = out.dangling()
+        if strict:
+            problems = out._dangling_small_tables()
             if problems:
                 raise DatasetError(problems[0] + (f" (and {len(problems) - 1} more dangling references)"
                                                   if len(problems) > 1 else ""))
@@ -164,22 +187,153 @@ class NuScenesTables:
     def path_of(self, table: str) -> Path:
         return self.dataroot / self.version / f"{table}.json"
 
-    def dangling(self) -> list[str]:
-        """Every reference to a missing record, as messages naming the file, the record and the field."""
+    # ------------------------------------------------------------------ loading
+    def _blocks(self, name: str) -> Iterator[tuple[bool, list]]:
+        for restart, block in iter_record_chunks(self.path_of(name)):
+            yield restart, block
+
+    def _read_all(self, name: str) -> list:
+        records: list = []
+        for restart, block in self._blocks(name):
+            if restart:
+                records = []
+            records.extend(block)
+        return records
+
+    def _load_dict_table(self, name: str, strict: bool) -> None:
+        records = self._read_all(name)
+        index, bad = _check_records(self.path_of(name), name, records)
+        self.records[name] = list(index.values()) if bad else records
+        self.by_token[name] = index
+        self.counts[name] = len(index)
+        for rec, problem in bad:
+            self._set_aside(name, rec, problem, strict)
+
+    def _load_sample_data(self, strict: bool) -> None:
+        """sample_data a block at a time: every record checked; kept: keyframes (or all with ``sweeps``)."""
+        name, path = "sample_data", self.path_of("sample_data")
+        calibs, sensors = self.by_token["calibrated_sensor"], self.by_token["sensor"]
+        channel_of_calib = {t: sensors[c["sensor_token"]]["channel"] for t, c in calibs.items()
+                            if c["sensor_token"] in sensors}
+        kept, bad, offset, hashes = [], [], 0, _TokenHashes()
+        for restart, block in self._blocks(name):
+            if restart:
+                kept, bad, offset, hashes = [], [], 0, _TokenHashes()
+            index, bad_block = _check_records(path, name, block, offset)
+            bad.extend(bad_block)
+            good, positions = _good(block, index, bad_block, offset)
+            hashes.add_tokens(good, positions)
+            if strict and good:
+                for fld, target in (("sample_token", "sample"), ("calibrated_sensor_token", "calibrated_sensor")):
+                    targets = self.by_token[target]
+                    missing = next((r for r in good if r[fld] not in targets), None)
+                    if missing is not None:
+                        raise DatasetError(_dangling(path, missing, fld, target, missing[fld]))
+                hashes.add_refs(good, positions, ("prev", "next", "ego_pose_token"))
+            if self.sweeps and self.channels is None:
+                kept.extend(good)
+            else:
+                kept.extend(r for r in good if (self.sweeps or r["is_key_frame"] is True)
+                            and (self.channels is None or channel_of_calib.get(r["calibrated_sensor_token"])
+                                 in self.channels))
+            offset += len(block)
+        self.counts[name] = len(hashes)
+        hashes.check_unique(self, name)
+        self.records[name] = kept
+        self.by_token[name] = {r["token"]: r for r in kept}
+        for rec, problem in bad:
+            self._set_aside(name, rec, problem, strict)
+        self._sample_data_hashes = hashes
+
+    def _load_ego_poses(self, strict: bool) -> None:
+        """ego_pose a block at a time: every record checked; kept: the poses the kept sample_data name."""
+        name, path = "ego_pose", self.path_of("ego_pose")
+        needed = None if self.sweeps else {r["ego_pose_token"] for r in self.records["sample_data"]}
+        kept, bad, offset, hashes = [], [], 0, _TokenHashes()
+        for restart, block in self._blocks(name):
+            if restart:
+                kept, bad, offset, hashes = [], [], 0, _TokenHashes()
+            index, bad_block = _check_records(path, name, block, offset)
+            bad.extend(bad_block)
+            good, positions = _good(block, index, bad_block, offset)
+            hashes.add_tokens(good, positions)
+            kept.extend(good if needed is None else (r for r in good if r["token"] in needed))
+            offset += len(block)
+        self.counts[name] = len(hashes)
+        hashes.check_unique(self, name)
+        self.records[name] = kept
+        self.by_token[name] = {r["token"]: r for r in kept}
+        for rec, problem in bad:
+            self._set_aside(name, rec, problem, strict)
+        if strict:     # the references of every sample_data record, sweeps included
+            sd = self._sample_data_hashes
+            for fld, target, targets in (("prev", "sample_data", sd), ("next", "sample_data", sd),
+                                         ("ego_pose_token", "ego_pose", hashes)):
+                position = sd.first_missing(fld, targets)
+                if position is not None:
+                    rec = self._record_at("sample_data", position)
+                    raise DatasetError(_dangling(self.path_of("sample_data"), rec, fld, target, rec[fld]))
+        del self._sample_data_hashes
+
+    def _load_annotations(self, strict: bool) -> None:
+        name, path = "sample_annotation", self.path_of("sample_annotation")
+        table, bad, offset = AnnotationTable(path), [], 0
+        for restart, block in self._blocks(name):
+            if restart:
+                table, bad, offset = AnnotationTable(path), [], 0
+            index, bad_block = _check_records(path, name, block, offset)
+            bad.extend(bad_block)
+            good, positions = _good(block, index, bad_block, offset)
+            table.add(good, positions)
+            offset += len(block)
+        for rec, problem in bad:
+            self._set_aside(name, rec, problem, strict)
+
+        def missing(target: str, token: str) -> str:
+            return self.bad[target].get(token) or f"{self.path_of(target)}: no record with token {token!r}"
+
+        row = {t: {r["token"]: i for i, r in enumerate(self.records[t])} for t in ("sample", "instance", "attribute")}
+        visibility = {r["token"]: r["level"] for r in self.records["visibility"]}
+        table.finish(row["sample"], row["instance"], row["attribute"], visibility, missing)
+        table.set_attribute_tokens([r["token"] for r in self.records["attribute"]])
+        if strict:
+            problem = table.first_dangling(set(visibility))
+            if problem is not None:
+                raise DatasetError(problem)
+        self.annotations = table
+        self.records[name] = table
+        self.by_token[name] = table.index()
+        self.counts[name] = len(table)
+
+    def _record_at(self, name: str, position: int) -> dict:
+        """The record at ``position`` of the table file (read again: only for error messages)."""
+        seen = 0
+        for restart, block in self._blocks(name):
+            if restart:
+                seen = 0
+            if position < seen + len(block):
+                return block[position - seen]
+            seen += len(block)
+        raise IndexError(position)
+
+    def _dangling_small_tables(self) -> list[str]:
+        """Every reference to a missing record from the tables held as dicts (the streamed tables' references
+        are checked as they are read)."""
         problems = []
         for (table, fld), target in FOREIGN_KEYS.items():
+            if table in STREAMED_TABLES:
+                continue
             index = self.by_token[target]
             for rec in self.records[table]:
                 value = rec.get(fld, "")
-                values = value if isinstance(value, list) else [value]
-                for v in values:
+                for v in (value if isinstance(value, list) else [value]):
                     if v == "" and fld in ("prev", "next"):
                         continue
                     if v not in index:
-                        problems.append(f"{self.path_of(table)}: record {rec['token']} field {fld!r} refers to "
-                                        f"missing {target} {v!r}")
+                        problems.append(_dangling(self.path_of(table), rec, fld, target, v))
         return problems
 
+    # ------------------------------------------------------------------ access
     def get(self, table: str, token: str) -> dict:
         """The record of ``table`` with ``token``; a DatasetError names a dangling token or the record's problem."""
         try:
@@ -197,6 +351,14 @@ class NuScenesTables:
             more = f" (and {len(problems) - 1} more bad records of this sample)" if len(problems) > 1 else ""
             raise DatasetError(problems[0] + more)
 
+    def annotation_tokens(self, sample_token: str) -> list[str]:
+        """Tokens of the sample's (good) annotations in file order."""
+        row = self.sample_row.get(sample_token)
+        if row is None:
+            return []
+        tokens = self.annotations.tokens
+        return [tokens[i] for i in self.annotations.rows_of_sample(row)]
+
     def _set_aside(self, table: str, record: dict, problem: str, strict: bool) -> None:
         """Keep a bad record out of the indexes (lenient load), or raise its problem."""
         if strict:
@@ -212,7 +374,8 @@ class NuScenesTables:
 
     def _link(self) -> None:
         self.sample_data_by_channel: dict[str, dict[str, str]] = {}   # sample token → channel → keyframe sd token
-        self.annotations_of: dict[str, list[str]] = {}
+        self.sample_row: dict[str, int] = {r["token"]: i for i, r in enumerate(self.records["sample"])}
+        self.sample_timestamps_us = np.array([r["timestamp"] for r in self.records["sample"]], dtype=np.int64)
         sensors = self.by_token["sensor"]
         calibs = self.by_token["calibrated_sensor"]
         self.channel_of: dict[str, str] = {}
@@ -220,13 +383,16 @@ class NuScenesTables:
             calib = calibs.get(sd["calibrated_sensor_token"])
             sensor = sensors.get(calib["sensor_token"]) if calib else None
             if sensor is None:
-                continue  # a dangling reference: reported by dangling()
+                continue  # a dangling reference: reported at load
             channel = sensor["channel"]
             self.channel_of[sd["token"]] = channel
             if sd["is_key_frame"]:
                 self.sample_data_by_channel.setdefault(sd["sample_token"], {})[channel] = sd["token"]
-        for ann in self.records["sample_annotation"]:
-            self.annotations_of.setdefault(ann["sample_token"], []).append(ann["token"])
+        categories = self.by_token["category"]
+        #: per row of ``records["instance"]``: its category name (None: the category is missing or bad)
+        self.instance_category: list[str | None] = [
+            categories[r["category_token"]]["name"] if r["category_token"] in categories else None
+            for r in self.records["instance"]]
 
     def category_of(self, annotation: dict) -> str:
         instance = self.get("instance", annotation["instance_token"])
@@ -235,3 +401,69 @@ class NuScenesTables:
     def location_of_sample(self, sample: dict) -> str:
         scene = self.get("scene", sample["scene_token"])
         return self.get("log", scene["log_token"])["location"]
+
+
+def _dangling(path: Path, record: dict, fld: str, target: str, value: object) -> str:
+    return f"{path}: record {record['token']} field {fld!r} refers to missing {target} {value!r}"
+
+
+def _good(block: list, index: dict, bad: list, offset: int) -> tuple[list, Sequence[int]]:
+    """The good records of a block and their positions in the file."""
+    if not bad:
+        return block, range(offset, offset + len(block))
+    positions = [offset + i for i, r in enumerate(block) if index.get(r["token"]) is r]
+    return [block[p - offset] for p in positions], positions
+
+
+class _TokenHashes:
+    """64-bit hashes of a streamed table's tokens and of its references, to check uniqueness and references
+    without keeping millions of strings. A hash shared by two tokens is looked at again exactly (the file is
+    read again), so a collision never raises; a dangling reference whose hash collides with a token's (odds
+    ~N/2⁶⁴ per reference) would go unseen."""
+
+    def __init__(self) -> None:
+        self._tokens, self._positions = array("q"), array("q")
+        self._refs: dict[str, tuple[array, array]] = {}
+
+    def __len__(self) -> int:
+        return len(self._tokens)
+
+    def add_tokens(self, records: list[dict], positions: Sequence[int]) -> None:
+        self._tokens.extend(map(hash, map(itemgetter("token"), records)))
+        self._positions.extend(positions)
+
+    def add_refs(self, records: list[dict], positions: Sequence[int], fields: Sequence[str]) -> None:
+        for fld in fields:
+            hashes, where = self._refs.setdefault(fld, (array("q"), array("q")))
+            values = list(map(itemgetter(fld), records))
+            keep = [i for i, v in enumerate(values) if v] if fld in ("prev", "next") else range(len(values))
+            hashes.extend(hash(values[i]) for i in keep)
+            where.extend(positions[i] for i in keep)
+
+    def tokens(self) -> np.ndarray:
+        return np.frombuffer(self._tokens, dtype=np.int64) if len(self._tokens) else np.zeros(0, np.int64)
+
+    def first_missing(self, fld: str, targets: "_TokenHashes") -> int | None:
+        """File position of the first record whose ``fld`` names no token of ``targets``."""
+        if fld not in self._refs or not len(self._refs[fld][0]):
+            return None
+        hashes, where = (np.frombuffer(a, dtype=np.int64) for a in self._refs[fld])
+        missing = ~np.isin(hashes, targets.tokens())
+        return int(where[np.flatnonzero(missing)].min()) if missing.any() else None
+
+    def check_unique(self, tables: "NuScenesTables", name: str) -> None:
+        """Raise the first repeated token of the table (checked exactly where two hashes are equal)."""
+        hashes = self.tokens()
+        order = np.argsort(hashes, kind="stable")
+        repeated = np.flatnonzero(np.diff(hashes[order]) == 0)
+        if not repeated.size:
+            return
+        suspects = set(hashes[order][repeated].tolist())
+        positions = np.frombuffer(self._positions, dtype=np.int64)
+        seen: dict[str, int] = {}
+        for p in sorted(positions[np.isin(hashes, list(suspects))].tolist()):
+            token = tables._record_at(name, p)["token"]
+            if token in seen:
+                raise DatasetError(f"{tables.path_of(name)}: record {token!r}: field 'token' is not unique "
+                                   f"(record {p} repeats it)")
+            seen[token] = p

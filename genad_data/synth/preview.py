@@ -33,7 +33,7 @@ def keyframe_preview(dataroot: Path | str, version: str, sample_token: str | Non
         samples = tables.records["sample"]
         sample_token = samples[len(samples) // 2]["token"]
     sample = tables.get("sample", sample_token)
-    anns = [tables.get("sample_annotation", t) for t in tables.annotations_of.get(sample_token, [])]
+    anns = [tables.get("sample_annotation", t) for t in tables.annotation_tokens(sample_token)]
     sd = tables.sample_data_by_channel[sample_token]
     cams = [_camera_panel(root, tables, sd[ch], anns, camera_width) for ch in
             ("CAM_FRONT_LEFT", "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT")]

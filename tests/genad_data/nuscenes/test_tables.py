@@ -112,7 +112,7 @@ def test_a_bad_annotation_costs_its_sample_and_the_samples_that_reach_it(tmp_pat
     del ann["size"]
     tables = ds.load(check_references=False)
     assert ann["token"] not in tables.by_token["sample_annotation"]
-    assert ann["token"] not in tables.annotations_of.get(samples[1], [])
+    assert ann["token"] not in tables.annotation_tokens(samples[1])
     problem = f"record {ann['token']!r}: field 'size' is missing"
     for k in (0, 1):      # sample 1 has it, sample 0 reaches it as a future box and for its velocity
         sample = tables.get("sample", samples[k])
@@ -166,4 +166,83 @@ def test_tables_written_by_json_round_trip_unchanged(tmp_path):
     ds, _ = _dataset(tmp_path)
     tables = ds.load()
     for name in FIELD_KINDS:
-        assert tables.records[name] == json.loads((tmp_path / VERSION / f"{name}.json").read_text())
+        assert list(tables.records[name]) == json.loads((tmp_path / VERSION / f"{name}.json").read_text())
+
+
+# ------------------------------------------------------------------------------ streamed tables (sweeps, blocks)
+
+def _add_sweeps(ds: TinyDataset, per_sample: int = 3) -> list[dict]:
+    """Non-keyframe LIDAR_TOP records (each with its own ego pose) after every keyframe, linked into the chain."""
+    sweeps = []
+    for sd in [r for r in ds.t["sample_data"] if r["token"].startswith("sd-LIDAR_TOP")]:
+        pose = next(p for p in ds.t["ego_pose"] if p["token"] == sd["ego_pose_token"])
+        prev, after = sd, sd["next"]
+        for j in range(per_sample):
+            token = f"sweep-{sd['token']}-{j}"
+            ds.t["ego_pose"].append(dict(pose, token=token, timestamp=pose["timestamp"] + 50_000 * (j + 1)))
+            rec = dict(sd, token=token, ego_pose_token=token, timestamp=sd["timestamp"] + 50_000 * (j + 1),
+                       is_key_frame=False, prev=prev["token"], next="")
+            prev["next"] = token
+            ds.t["sample_data"].append(rec)
+            sweeps.append(rec)
+            prev = rec
+        prev["next"] = after
+        if after:
+            next(r for r in ds.t["sample_data"] if r["token"] == after)["prev"] = prev["token"]
+    return sweeps
+
+
+def test_a_keyframes_only_load_keeps_the_keyframes_and_their_poses_and_counts_every_record(tmp_path):
+    ds, samples = _dataset(tmp_path)
+    sweeps = _add_sweeps(ds)
+    ds.load()                                                       # writes the tables; all checks pass
+    full = NuScenesTables.load(tmp_path, VERSION)
+    lean = NuScenesTables.load(tmp_path, VERSION, sweeps=False, channels=("LIDAR_TOP", "CAM_FRONT"))
+    assert len(full.records["sample_data"]) == len(ds.t["sample_data"])
+    kept = [r for r in ds.t["sample_data"] if r["is_key_frame"] and r["token"].split("-")[1] in ("LIDAR_TOP", "CAM_FRONT")]
+    assert lean.records["sample_data"] == kept and len(kept) == 2 * len(samples)
+    assert lean.records["ego_pose"] == [p for p in ds.t["ego_pose"] if p["token"] in {r["token"] for r in kept}]
+    assert lean.counts == full.counts and lean.counts["sample_data"] == len(ds.t["sample_data"])
+    assert lean.counts["ego_pose"] == len(ds.t["ego_pose"]) and len(sweeps) == 3 * len(samples)
+    assert lean.sample_data_by_channel == {s: {c: v for c, v in full.sample_data_by_channel[s].items()
+                                               if c in ("LIDAR_TOP", "CAM_FRONT")} for s in samples}
+
+
+@pytest.mark.parametrize("field", ["ego_pose_token", "prev", "next"])
+def test_a_dangling_reference_of_a_sweep_is_still_an_error(tmp_path, field):
+    ds, _ = _dataset(tmp_path)
+    sweep = _add_sweeps(ds)[1]
+    sweep[field] = "nowhere"
+    with pytest.raises(DatasetError) as exc:
+        ds.load()
+    message = _message(exc, tmp_path, "sample_data")
+    assert f"record {sweep['token']} field {field!r} refers to missing" in message and "'nowhere'" in message
+    with pytest.raises(DatasetError, match=f"record {sweep['token']} field {field!r}"):
+        NuScenesTables.load(tmp_path, VERSION, sweeps=False)
+
+
+@pytest.mark.parametrize("table", ["sample_data", "ego_pose", "sample_annotation"])
+def test_a_token_repeated_in_another_block_is_an_error(tmp_path, monkeypatch, table):
+    monkeypatch.setattr("genad_data.nuscenes.json_chunks.CHUNK_BYTES", 300)     # a few records per block
+    ds, _ = _dataset(tmp_path)
+    _add_sweeps(ds)
+    records = ds.t[table]
+    copy = dict(records[-1], token=records[0]["token"])
+    if table == "sample_data":
+        copy["is_key_frame"] = False
+    records.append(copy)
+    with pytest.raises(DatasetError, match=rf"record {records[0]['token']!r}: field 'token' is not unique "
+                                           rf"\(record {len(records) - 1} repeats it\)"):
+        ds.load(check_references=False)
+
+
+def test_small_blocks_load_what_one_block_loads(tmp_path, monkeypatch):
+    ds, samples = _dataset(tmp_path)
+    _add_sweeps(ds)
+    one = ds.load()
+    monkeypatch.setattr("genad_data.nuscenes.json_chunks.CHUNK_BYTES", 200)
+    many = NuScenesTables.load(tmp_path, VERSION)
+    for name in FIELD_KINDS:
+        assert list(many.records[name]) == list(one.records[name]) == json.loads(
+            (tmp_path / VERSION / f"{name}.json").read_text()), name
+    assert [many.annotation_tokens(s) for s in samples] == [one.annotation_tokens(s) for s in samples]
