@@ -88,10 +88,8 @@ def camera_columns(tables: NuScenesTables, sample: dict, ego2global: np.ndarray,
         "cam_timestamp_us")}
     for channel in CAMERA_CHANNELS:
         sd = keyframe_sample_data(tables, sample, channel)
-        calib = tables.get("calibrated_sensor", sd["calibrated_sensor_token"])
-        cam2ego = record_transform(tables, "calibrated_sensor", calib)
+        cam2ego, intrinsic = _calibration(tables, sd["calibrated_sensor_token"])
         cam_ego2global = record_transform(tables, "ego_pose", tables.get("ego_pose", sd["ego_pose_token"]))
-        intrinsic = _intrinsic(tables, calib)
         width, height = _image_size(tables, sd)
         if read_images:
             jpeg, width, height, intrinsic = _image(tables, sd, (width, height), intrinsic, image_scale,
@@ -125,6 +123,15 @@ def _rigid_inverse(m: np.ndarray) -> np.ndarray:
     out[:3, :3] = m[:3, :3].T
     out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
     return out
+
+
+def _calibration(tables: NuScenesTables, token: str) -> tuple[np.ndarray, np.ndarray]:
+    """(cam2ego 4x4, K 3x3) of a calibrated_sensor record, checked once per record (``tables.memo``)."""
+    memo = tables.memo.setdefault("camera_calibration", {})
+    if token not in memo:
+        calib = tables.get("calibrated_sensor", token)
+        memo[token] = (record_transform(tables, "calibrated_sensor", calib), _intrinsic(tables, calib))
+    return memo[token]
 
 
 def _intrinsic(tables: NuScenesTables, calib: dict) -> np.ndarray:

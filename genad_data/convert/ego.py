@@ -18,7 +18,7 @@ import numpy as np
 from genad_data.classes import LIDAR_CHANNEL
 from genad_data.frames import ground_pose, quaternion_to_matrix, quaternion_yaw, transform_matrix, wrap_angle
 from genad_data.nuscenes.can_bus import PoseMessages
-from genad_data.nuscenes.fields import field_problem, quaternion_value, vector_value
+from genad_data.nuscenes.fields import field_problem, is_finite_list, is_quaternion, quaternion_value, vector_value
 from genad_data.nuscenes.tables import DatasetError, NuScenesTables
 from genad_data.shards.schema import COMMANDS, NUM_FUTURE, NUM_HISTORY
 
@@ -41,12 +41,18 @@ def _field_error(tables: NuScenesTables, table: str, record: dict, field: str, p
 
 def vector_field(tables: NuScenesTables, table: str, record: dict, field: str, n: int = 3) -> np.ndarray:
     """The field as ``n`` finite float64 values; ``DatasetError`` (file, token, field) otherwise."""
-    return vector_value(table_path(tables, table), record, field, n)
+    value = record.get(field)
+    if is_finite_list(value, n):
+        return np.array(value, dtype=np.float64)
+    return vector_value(table_path(tables, table), record, field, n)     # raises, naming the file
 
 
 def quaternion_field(tables: NuScenesTables, table: str, record: dict, field: str = "rotation") -> np.ndarray:
     """The field as a quaternion [w, x, y, z] (as stored, not normalised); ``DatasetError`` if it is not
     4 finite numbers with a non-zero norm."""
+    value = record.get(field)
+    if is_quaternion(value):
+        return np.array(value, dtype=np.float64)
     return quaternion_value(table_path(tables, table), record, field)
 
 
@@ -91,7 +97,37 @@ def keyframe_lidar2ego(tables: NuScenesTables, sample: dict) -> np.ndarray:
 
 # ============================================================================== ego columns
 
-def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, can: PoseMessages | None) -> dict:
+class ScenePoses:
+    """Every keyframe's ego pose (4x4 ego → global) and LiDAR calibration (4x4 LIDAR_TOP → ego) of a scene,
+    read once; a sample whose record is bad keeps its error, raised for whoever reads that sample."""
+
+    def __init__(self, tables: NuScenesTables, scene_samples: Sequence[dict]):
+        self.ego2global: list[np.ndarray | None] = []
+        self.lidar2ego: list[np.ndarray | None] = []
+        self._errors: dict[tuple[str, int], DatasetError] = {}
+        for j, sample in enumerate(scene_samples):
+            for name, read in (("ego2global", keyframe_ego2global), ("lidar2ego", keyframe_lidar2ego)):
+                try:
+                    getattr(self, name).append(read(tables, sample))
+                except DatasetError as exc:
+                    getattr(self, name).append(None)
+                    self._errors[(name, j)] = exc
+
+    def window(self, name: str, indices: Sequence[int]) -> dict[int, np.ndarray]:
+        """``{j: pose}`` of ``name`` ("ego2global" or "lidar2ego") for ``indices``; raises the first bad one's
+        error."""
+        for j in indices:
+            if (name, j) in self._errors:
+                raise self._errors[(name, j)]
+        return {j: getattr(self, name)[j] for j in indices}
+
+    def all_ego2global(self) -> list[np.ndarray]:
+        """Every keyframe's ego pose; raises the first bad one's error."""
+        return list(self.window("ego2global", range(len(self.ego2global))).values())
+
+
+def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, can: PoseMessages | None,
+                poses: ScenePoses | None = None) -> dict:
     """The ego columns of ``scene_samples[k]`` (the scene's samples in time order).
 
     * ``ego2global`` / ``lidar2ego``: 4x4 row-major of the LIDAR_TOP keyframe's ego pose / calibration.
@@ -106,6 +142,8 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
       differences of the ego poses, see ``ego_state_from_poses``.
     * ``can_bus``: VAD's 18 values after its dataset's overwrite, see ``can_bus_vector``.
     * ``driving_command``: VAD's rule, see ``driving_command``.
+
+    ``poses``: the scene's ``ScenePoses`` (read here when not given).
     """
     n = len(scene_samples)
     if not 0 <= k < n:
@@ -114,8 +152,9 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
     tables.check_sample(sample)
     lo, hi = max(k - NUM_HISTORY, 0), min(k + NUM_FUTURE, n - 1)
     window = range(lo, hi + 1)
-    ego2global = {j: keyframe_ego2global(tables, scene_samples[j]) for j in window}
-    lidar2ego = {j: keyframe_lidar2ego(tables, scene_samples[j]) for j in window}
+    poses = poses if poses is not None else ScenePoses(tables, scene_samples)
+    ego2global = poses.window("ego2global", window)
+    lidar2ego = poses.window("lidar2ego", window)
     global2ego = np.linalg.inv(ego2global[k])
 
     history, history_mask = _relative_poses(global2ego, ego2global, range(k - NUM_HISTORY, k))

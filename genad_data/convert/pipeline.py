@@ -41,7 +41,7 @@ from genad_data.atomic_io import replace, swap_folders, write_json
 from genad_data.classes import CAMERA_CHANNELS, LIDAR_CHANNEL, LOCATIONS
 from genad_data.convert.boxes import box_columns
 from genad_data.convert.cameras import VERIFY_IMAGES, camera_columns
-from genad_data.convert.ego import ego_columns, keyframe_ego2global
+from genad_data.convert.ego import ScenePoses, ego_columns
 from genad_data.convert.vector_map import LocationMap
 from genad_data.nuscenes.can_bus import CanBus
 from genad_data.nuscenes.map_expansion import MapExpansion
@@ -183,21 +183,19 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
     can = ctx.can.scene_pose_messages(scene["name"])
     split = ctx.splits[scene["name"]]
     rows, skipped = [], []
-    scene_poses = None        # every keyframe's ego pose: the PDMS route follows the logged path
+    poses = ScenePoses(tables, samples)
     for k, sample in enumerate(samples):
         try:
             row = {"sample_token": sample["token"], "scene_token": scene["token"], "scene_name": scene["name"],
                    "location": location, "timestamp_us": int(sample["timestamp"]), "index_in_scene": k,
                    "prev_sample_token": sample["prev"], "next_sample_token": sample["next"], "split": split}
-            row.update(ego_columns(tables, samples, k, can))
+            row.update(ego_columns(tables, samples, k, can, poses))
             ego2global = np.asarray(row["ego2global"], dtype=np.float64).reshape(4, 4)
             row.update(camera_columns(tables, sample, ego2global, cfg.image_scale, read_images=cfg.include_images,
                                       verify_images=cfg.verify_images))
             row.update(box_columns(tables, sample, ego2global))
             row.update(lmap.map_columns(ego2global, np.asarray(row["lidar2ego"], dtype=np.float64).reshape(4, 4)))
-            if scene_poses is None:
-                scene_poses = [keyframe_ego2global(tables, s) for s in samples]
-            row.update(lmap.route.columns(scene_poses, k))
+            row.update(lmap.route.columns(poses.all_ego2global(), k))  # the PDMS route follows the logged path
         except DatasetError as exc:
             if not cfg.skip_bad:
                 raise

@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import json
 import re
+from operator import itemgetter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
 import numpy as np
+import orjson
 
+from genad_data.nuscenes.fields import vector_column
 from genad_data.nuscenes.paths import inside
 from genad_data.nuscenes.tables import DatasetError
 
@@ -87,7 +90,11 @@ class CanBus:
         if not path.is_file():
             return None
         try:
-            messages = json.loads(path.read_text())
+            raw = path.read_bytes()
+            try:
+                messages = orjson.loads(raw)
+            except orjson.JSONDecodeError:       # what orjson refuses (NaN, ...): the standard parser decides
+                messages = json.loads(raw.decode("utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise DatasetError(f"{path}: not valid JSON ({exc})") from exc
         if not isinstance(messages, list):
@@ -98,7 +105,38 @@ class CanBus:
 
 
 def _parse_pose_messages(path: Path, messages: list) -> PoseMessages:
-    """Validate and stack the messages (field by field, so that an error names the message and field)."""
+    """Validate and stack the messages: in bulk, or else message by message, so that an error names the
+    message and the field."""
+    stacked = _stacked(messages)
+    if stacked is None:
+        return _parse_one_by_one(path, messages)
+    utime, arrays = stacked
+    order = np.argsort(utime, kind="stable")
+    return PoseMessages(utime=utime[order], **{name: a[order] for name, a in arrays.items()})
+
+
+def _stacked(messages: list) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+    """(utime, field → (N, n) array) when every message is an object of integer ``utime`` and finite number
+    lists of the right lengths; None otherwise (the one-by-one check then finds the problem)."""
+    if set(map(type, messages)) != {dict}:
+        return None
+    try:
+        times = list(map(itemgetter("utime"), messages))
+        if set(map(type, times)) != {int}:
+            return None
+        utime = np.array(times, dtype=np.int64)
+        arrays = {}
+        for name, n in _POSE_FIELDS.items():
+            values, ok = vector_column(messages, name, n)
+            if not ok.all():
+                return None
+            arrays[name] = values
+    except (KeyError, OverflowError):
+        return None
+    return utime, arrays
+
+
+def _parse_one_by_one(path: Path, messages: list) -> PoseMessages:
     utime = np.empty(len(messages), dtype=np.int64)
     arrays = {name: np.empty((len(messages), n), dtype=np.float64) for name, n in _POSE_FIELDS.items()}
     for i, msg in enumerate(messages):

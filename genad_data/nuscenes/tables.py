@@ -145,6 +145,8 @@ class NuScenesTables:
     bad: dict[str, dict[str, str]] = field(default_factory=dict)
     #: sample token → the problems of its bad sample_data / sample_annotation records (lenient load).
     sample_problems: dict[str, list[str]] = field(default_factory=dict)
+    #: values that readers derive from records once and reuse (e.g. checked calibrations), by their own keys.
+    memo: dict = field(default_factory=dict)
 
     @classmethod
     def load(cls, dataroot: Path | str, version: str, check_references: bool = True, sweeps: bool = True,
