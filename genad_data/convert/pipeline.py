@@ -15,7 +15,6 @@ ends in a one-line error. Pool workers die with the parent (``PR_SET_PDEATHSIG``
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import errno
 import hashlib
 import json
@@ -25,7 +24,6 @@ import re
 import secrets
 import shutil
 import signal
-import sys
 import tempfile
 import threading
 import time
@@ -51,6 +49,7 @@ from genad_data.nuscenes.tables import DatasetError, NuScenesTables
 from genad_data.progress import progress_bar
 from genad_data.shards.reader import MANIFEST, ShardError, file_sha256, footer_sha256
 from genad_data.shards.schema import SCHEMA, SCHEMA_VERSION
+from genad_data.worker_processes import die_with_parent
 
 MANIFEST_FORMAT = "genad.shards"
 #: A shard being written: ``shard-NNNNN.parquet.<run id>.partial``. A run removes its own; ``resume`` also
@@ -245,23 +244,6 @@ def partial_name(name: str, run_id: str) -> str:
     return f"{name}.{run_id}{PARTIAL_SUFFIX}"
 
 
-_PR_SET_PDEATHSIG = 1
-
-
-def _init_worker(parent: int) -> None:
-    """Pool initializer: die with the parent (Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)``), leave SIGINT to the
-    parent, and let SIGTERM (what ``Pool.terminate`` sends) end the worker at once."""
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:        # the parent died before prctl took effect
-        os._exit(1)
-
-
 # ---------------------------------------------------------------------------------------------- entry point
 
 def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
@@ -275,7 +257,7 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
     out = Path(cfg.out_dir)
     mode = _output_mode(cfg, out)
     tables = NuScenesTables.load(cfg.dataroot, cfg.version, check_references=not cfg.skip_bad, sweeps=False,
-                                 channels=(LIDAR_CHANNEL, *CAMERA_CHANNELS))
+                                 channels=(LIDAR_CHANNEL, *CAMERA_CHANNELS), parallel=cfg.workers > 1)
     splits = scene_splits(cfg.dataroot, cfg.version, cfg.splits_file)
     scenes = sorted(tables.records["scene"], key=lambda s: s["name"])
     unknown = [s["name"] for s in scenes if s["name"] not in splits]
@@ -329,7 +311,7 @@ def _convert_into(cfg: ConvertConfig, tables: NuScenesTables, splits: dict[str, 
     try:
         if cfg.workers > 1 and len(todo) > 1:
             ctx = multiprocessing.get_context("fork")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=_init_worker, initargs=(os.getpid(),)) as pool:
+            with ctx.Pool(min(cfg.workers, len(todo)), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
                 for result in pool.imap_unordered(_convert_shard, todo):
                     _record(manifest, result)
                     _write_manifest(build, manifest)

@@ -158,6 +158,15 @@ class AnnotationTable(Sequence):
         i, fld, target, value = min(firsts)
         return (f"{self.path}: record {self.tokens[i]} field {fld!r} refers to missing {target} {value!r}")
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["row_of"]                   # rebuilt from the tokens: cheaper than sending a dict of millions
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.row_of = dict(zip(self.tokens, range(len(self.tokens))))
+
     def _problem(self, row: int, message: str) -> None:
         self.problems.setdefault(row, message)
 

@@ -12,7 +12,10 @@ skipped and counted rather than converted without it.
 """
 from __future__ import annotations
 
+import multiprocessing
+import os
 from array import array
+from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import chain
@@ -37,6 +40,7 @@ from genad_data.nuscenes.schema import (
     TOKEN,
     VALUE,
 )
+from genad_data.worker_processes import die_with_parent
 
 
 _MISSING = object()
@@ -150,11 +154,12 @@ class NuScenesTables:
 
     @classmethod
     def load(cls, dataroot: Path | str, version: str, check_references: bool = True, sweeps: bool = True,
-             channels: Collection[str] | None = None) -> "NuScenesTables":
+             channels: Collection[str] | None = None, parallel: bool = False) -> "NuScenesTables":
         """Load, check and index the tables. With ``check_references`` a bad record or a dangling token
         raises; without, bad records of ``SKIPPABLE_TABLES`` are set aside (see the module docstring).
         ``sweeps=False`` keeps only keyframe sample_data (and, with ``channels``, only those channels') and
-        their ego poses; every record is checked either way."""
+        their ego poses; every record is checked either way. ``parallel``: the annotations are read in a
+        forked process while this one reads sample_data and ego_pose (where ``fork`` exists)."""
         root = Path(dataroot)
         if not (root / version).is_dir():
             raise DatasetError(f"{root / version}: no such version folder (is --version right?)")
@@ -168,14 +173,14 @@ class NuScenesTables:
         strict = check_references
         try:
             for name in LOAD_ORDER:
-                if name == "sample_data":
-                    out._load_sample_data(strict)
-                elif name == "ego_pose":
-                    out._load_ego_poses(strict)
-                elif name == "sample_annotation":
-                    out._load_annotations(strict)
-                else:
+                if name not in STREAMED_TABLES:
                     out._load_dict_table(name, strict)
+            if parallel and "fork" in multiprocessing.get_all_start_methods():
+                out._load_streamed_in_parallel(strict)
+            else:
+                out._load_annotations(strict)
+                out._load_sample_data(strict)
+                out._load_ego_poses(strict)
         except JSONFileError as exc:
             raise DatasetError(str(exc)) from None
         out._link()
@@ -307,6 +312,32 @@ class NuScenesTables:
         self.by_token[name] = table.index()
         self.counts[name] = len(table)
 
+    def _load_streamed_in_parallel(self, strict: bool) -> None:
+        """The annotations in a forked process, sample_data and ego_pose here; the annotations' error first
+        (the order of a sequential load)."""
+        global _FORKED
+        _FORKED = (self, strict)
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=die_with_parent,
+                                 initargs=(os.getpid(),)) as pool:
+            future = pool.submit(_load_annotations_forked)
+            _FORKED = None
+            try:
+                self._load_sample_data(strict)
+                self._load_ego_poses(strict)
+                here = None
+            except (DatasetError, JSONFileError) as exc:
+                here = exc
+            table, bad, problems = future.result()      # raises the annotations' error
+        if here is not None:
+            raise here
+        self.bad["sample_annotation"] = bad
+        for sample, messages in problems.items():
+            self.sample_problems[sample] = messages + self.sample_problems.get(sample, [])
+        self.annotations = table
+        self.records["sample_annotation"] = table
+        self.by_token["sample_annotation"] = table.index()
+        self.counts["sample_annotation"] = len(table)
+
     def _record_at(self, name: str, position: int) -> dict:
         """The record at ``position`` of the table file (read again: only for error messages)."""
         seen = 0
@@ -403,6 +434,17 @@ class NuScenesTables:
     def location_of_sample(self, sample: dict) -> str:
         scene = self.get("scene", sample["scene_token"])
         return self.get("log", scene["log_token"])["location"]
+
+
+_FORKED: "tuple[NuScenesTables, bool] | None" = None
+
+
+def _load_annotations_forked() -> tuple[AnnotationTable, dict[str, str], dict[str, list[str]]]:
+    """In the forked process: the annotation table, its set-aside records and the problems they charge."""
+    tables, strict = _FORKED
+    tables.sample_problems = {}
+    tables._load_annotations(strict)
+    return tables.annotations, tables.bad["sample_annotation"], tables.sample_problems
 
 
 def _dangling(path: Path, record: dict, fld: str, target: str, value: object) -> str:

@@ -246,3 +246,28 @@ def test_small_blocks_load_what_one_block_loads(tmp_path, monkeypatch):
         assert list(many.records[name]) == list(one.records[name]) == json.loads(
             (tmp_path / VERSION / f"{name}.json").read_text()), name
     assert [many.annotation_tokens(s) for s in samples] == [one.annotation_tokens(s) for s in samples]
+
+
+def test_a_parallel_load_loads_what_a_sequential_one_loads(tmp_path):
+    ds, samples = _dataset(tmp_path)
+    _add_sweeps(ds)
+    one = ds.load()
+    two = NuScenesTables.load(tmp_path, VERSION, parallel=True)
+    for name in FIELD_KINDS:
+        assert list(two.records[name]) == list(one.records[name]), name
+    assert two.counts == one.counts
+    assert [two.annotation_tokens(s) for s in samples] == [one.annotation_tokens(s) for s in samples]
+    assert two.by_token["sample_annotation"][one.annotations.tokens[1]] == one.annotations[1]
+
+
+@pytest.mark.parametrize("table", ["sample_annotation", "sample_data"])
+def test_a_parallel_load_raises_the_first_tables_error_and_sets_aside_the_same(tmp_path, table):
+    ds, samples = _dataset(tmp_path)
+    del ds.t["sample_annotation"][1]["size"]
+    del ds.t["sample_data"][3]["width"]
+    ds.load(check_references=False)
+    with pytest.raises(DatasetError, match=r"sample_annotation\.json: .* field 'size' is missing"):
+        NuScenesTables.load(tmp_path, VERSION, parallel=True)
+    one = NuScenesTables.load(tmp_path, VERSION, check_references=False)
+    two = NuScenesTables.load(tmp_path, VERSION, check_references=False, parallel=True)
+    assert two.bad == one.bad and two.sample_problems == one.sample_problems and any(two.bad[table].values())
