@@ -125,6 +125,10 @@ class ConvertSummary:
     skipped: dict = field(default_factory=dict)
     seconds: float = 0.0
     replaced: bool = False
+    #: wall seconds of the phases in this process ("tables": loading and checking the tables, "index":
+    #: scenes, splits and shard plan, "shards": converting and writing) and CPU seconds summed over the
+    #: processes that converted ("scenes_cpu": building the rows, "writing_cpu": Arrow tables, Parquet, checksums)
+    phases: dict = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------------------------- per process
@@ -212,11 +216,13 @@ def _convert_shard(job: tuple[int, list[str]]) -> dict:
     name = f"shard-{index:05d}.parquet"
     path, tmp = ctx.build / name, ctx.build / partial_name(name, ctx.run_id)
     skipped_samples, skipped_scenes, names, n_rows = [], [], [], 0
+    rows_cpu = write_cpu = 0.0
     try:
         # One scene in memory at a time: each scene becomes a row group of the shard.
         with pq.ParquetWriter(tmp, SCHEMA, compression="zstd", write_page_checksum=True) as writer:
             for token in scene_tokens:
                 scene = ctx.tables.get("scene", token)
+                t0 = time.process_time()
                 try:
                     rows, skipped = _scene_rows(ctx, scene)
                 except DatasetError as exc:
@@ -224,19 +230,30 @@ def _convert_shard(job: tuple[int, list[str]]) -> dict:
                         raise
                     skipped_scenes.append({"scene": scene["name"], "reason": str(exc)})
                     continue
+                finally:
+                    t1 = time.process_time()
+                    rows_cpu += t1 - t0
                 if rows:
                     writer.write_table(pa.Table.from_pylist(rows, schema=SCHEMA))
+                write_cpu += time.process_time() - t1
                 n_rows += len(rows)
                 skipped_samples.extend(skipped)
                 names.append(scene["name"])
+            t1 = time.process_time()
         digest, footer = file_sha256(tmp), footer_sha256(tmp)
         replace(tmp, path)
+        write_cpu += time.process_time() - t1
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     return {"file": name, "index": index, "rows": n_rows, "scenes": names, "sha256": digest,
             "footer_sha256": footer, "skipped": {"scenes": skipped_scenes, "samples": skipped_samples,
-                                                 "map_records": ctx.map_records_skipped()}}
+                                                 "map_records": ctx.map_records_skipped()},
+            _CPU: {"scenes_cpu": rows_cpu, "writing_cpu": write_cpu}}
+
+
+#: Key of a shard result's CPU seconds (taken out before the entry goes into the manifest).
+_CPU = "_cpu_seconds"
 
 
 def partial_name(name: str, run_id: str) -> str:
@@ -256,8 +273,10 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
     t0 = time.time()
     out = Path(cfg.out_dir)
     mode = _output_mode(cfg, out)
+    phases = {}
     tables = NuScenesTables.load(cfg.dataroot, cfg.version, check_references=not cfg.skip_bad, sweeps=False,
                                  channels=(LIDAR_CHANNEL, *CAMERA_CHANNELS), parallel=cfg.workers > 1)
+    phases["tables"] = time.time() - t0
     splits = scene_splits(cfg.dataroot, cfg.version, cfg.splits_file)
     scenes = sorted(tables.records["scene"], key=lambda s: s["name"])
     unknown = [s["name"] for s in scenes if s["name"] not in splits]
@@ -272,13 +291,16 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
             for i, j in enumerate(range(0, len(selected), cfg.scenes_per_shard))]
     reused = _reusable_shards(cfg, out, jobs) if mode == "resume" else {}
 
+    phases["index"] = time.time() - t0 - phases["tables"]
     run_id = secrets.token_hex(RUN_ID_BYTES)
     build = _make_build_folder(out, mode)
     with _locked(out), _stop_on_signals():
         if mode == "resume":
             _remove_dead_runs_partials(build)
         try:
-            manifest = _convert_into(cfg, tables, splits, unknown, jobs, reused, build, run_id, progress)
+            t1 = time.time()
+            manifest = _convert_into(cfg, tables, splits, unknown, jobs, reused, build, run_id, progress, phases)
+            phases["shards"] = time.time() - t1
         except BaseException as exc:
             _clean_up(build, run_id, remove_folder=mode == "replace")
             if isinstance(exc, OSError):
@@ -292,12 +314,15 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
                 raise _output_error(exc, out) from None
     skipped = manifest["skipped"]
     return ConvertSummary(str(out), len(manifest["shards"]), sum(s["rows"] for s in manifest["shards"]),
-                          len(reused), dict(skipped["counts"]), time.time() - t0, replaced=mode == "replace")
+                          len(reused), dict(skipped["counts"]), time.time() - t0, replaced=mode == "replace",
+                          phases=phases)
 
 
 def _convert_into(cfg: ConvertConfig, tables: NuScenesTables, splits: dict[str, str], unknown: list[str],
-                  jobs: list, reused: dict[int, dict], build: Path, run_id: str, progress: bool) -> dict:
-    """Write the shards of ``jobs`` (but the ``reused`` ones) and the manifest into ``build``; the manifest."""
+                  jobs: list, reused: dict[int, dict], build: Path, run_id: str, progress: bool,
+                  phases: dict) -> dict:
+    """Write the shards of ``jobs`` (but the ``reused`` ones) and the manifest into ``build``; the manifest.
+    The CPU seconds of the shards are added up in ``phases``."""
     global _CTX
     manifest = _new_manifest(cfg, tables, len(jobs))
     manifest["skipped"]["not_in_split"] = [{"scene": n, "reason": "in no split"} for n in unknown]
@@ -313,12 +338,12 @@ def _convert_into(cfg: ConvertConfig, tables: NuScenesTables, splits: dict[str, 
             ctx = multiprocessing.get_context("fork")
             with ctx.Pool(min(cfg.workers, len(todo)), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
                 for result in pool.imap_unordered(_convert_shard, todo):
-                    _record(manifest, result)
+                    _record(manifest, _add_cpu(phases, result))
                     _write_manifest(build, manifest)
                     bar.update(1)
         else:
             for job in todo:
-                _record(manifest, _convert_shard(job))
+                _record(manifest, _add_cpu(phases, _convert_shard(job)))
                 _write_manifest(build, manifest)
                 bar.update(1)
     finally:
@@ -451,6 +476,13 @@ def _new_manifest(cfg: ConvertConfig, tables: NuScenesTables, planned: int) -> d
                        "tables": dict(tables.counts)},
             "settings": cfg.settings(), "shards": [],
             "skipped": {"not_in_split": [], "scenes": [], "samples": [], "counts": {}}}
+
+
+def _add_cpu(phases: dict, result: dict) -> dict:
+    """The manifest entry of a shard result; its CPU seconds go into ``phases``."""
+    for key, seconds in result.pop(_CPU).items():
+        phases[key] = phases.get(key, 0.0) + seconds
+    return result
 
 
 def _record(manifest: dict, entry: dict) -> None:

@@ -15,6 +15,7 @@ attribute, an unknown visibility, a negative point count, a broken reference) ke
 from __future__ import annotations
 
 import sys
+from itertools import repeat
 from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from operator import itemgetter
 from pathlib import Path
@@ -90,9 +91,9 @@ class AnnotationTable(Sequence):
             for i in np.flatnonzero(getattr(self, name) == BROKEN):
                 self._problem(int(i), missing(table, cols[f"{name}_token"][i]))
         self.attribute = np.full(n, NONE, dtype=np.int32)
-        for i, tokens in enumerate(cols["attribute_tokens"]):
-            if not tokens:
-                continue
+        lengths = np.fromiter(map(len, cols["attribute_tokens"]), dtype=np.int64, count=n)
+        for i in np.flatnonzero(lengths).tolist():
+            tokens = cols["attribute_tokens"][i]
             row = attribute_row.get(tokens[0], BROKEN) if len(tokens) == 1 else BROKEN
             self.attribute[i] = row
             if row == BROKEN:
@@ -106,7 +107,8 @@ class AnnotationTable(Sequence):
         level_of_token = {t: int(t) for t in VISIBILITY_LEVELS}
         level_of_token.update({t: _VISIBILITY_OF_LEVEL[lv] for t, lv in visibility_level.items()
                                if t not in level_of_token and lv in _VISIBILITY_OF_LEVEL})
-        self.visibility[:] = [level_of_token.get(t, 0) for t in cols["visibility_token"]]
+        self.visibility[:] = np.fromiter(map(level_of_token.get, cols["visibility_token"], repeat(0)), dtype=np.int64,
+                                         count=n)
         for i in np.flatnonzero(self.visibility == 0):
             self._problem(int(i), field_problem(self.path, {"token": self.tokens[i]}, "visibility_token",
                                                 f"must name a visibility level 1..4, got "
@@ -238,9 +240,14 @@ class AnnotationIndex(Mapping):
         return len(self._table)
 
 
-def _rows(tokens: list, row_of: Mapping[str, int], empty_is_none: bool = False) -> np.ndarray:
+def _rows(tokens: list, row_of: dict[str, int], empty_is_none: bool = False) -> np.ndarray:
     """Row numbers of ``tokens`` in ``row_of`` (BROKEN where missing; NONE for "" when ``empty_is_none``)."""
-    get = row_of.get
-    rows = np.fromiter((get(t, BROKEN) if (t or not empty_is_none) else NONE for t in tokens),
-                       dtype=np.int64, count=len(tokens))
+    had_empty = "" in row_of
+    if empty_is_none and not had_empty:
+        row_of[""] = NONE                       # (taken out again below; a token is never "")
+    try:
+        rows = np.fromiter(map(row_of.get, tokens, repeat(BROKEN)), dtype=np.int64, count=len(tokens))
+    finally:
+        if empty_is_none and not had_empty:
+            del row_of[""]
     return rows.astype(np.int32)

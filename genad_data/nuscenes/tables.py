@@ -15,6 +15,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 from array import array
+from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -72,11 +73,12 @@ def _kind_ok(kind: str, value: object) -> bool:
 def _bad_field(kind: str, records: list[dict], fld: str) -> bool:
     """Whether any record lacks the field or has a value not of its kind; checked in bulk (C-level maps)."""
     try:
+        if kind == VALUE:                       # present is enough here: the value is checked where it is read
+            deque(map(itemgetter(fld), records), maxlen=0)
+            return False
         types = set(map(type, map(itemgetter(fld), records)))
     except KeyError:
         return True
-    if kind == VALUE:
-        return False
     if not types <= _TYPES[kind]:
         return True
     if kind == STRS:
