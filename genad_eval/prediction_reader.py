@@ -1,8 +1,9 @@
 """The parallel (chunked) reader of ``predictions.json``.
 
 ``results`` is cut into its members by scanning the bytes (genad_eval.json_members); byte ranges of the file go
-to ``workers`` forked processes, which parse and validate each member on its own (genad_eval.prediction_format;
-so no process ever holds the whole file as Python objects) and send back only compact arrays, through a file in
+to ``workers`` forked processes, which parse and validate each member on its own (genad_eval.prediction_skeleton
+for the usual text, genad_eval.prediction_format for anything else; so no process ever holds the whole file as
+Python objects) and send back only compact arrays, through a file in
 shared memory (``/dev/shm``) that the parent maps, or pickled where there is none. ``read_chunked`` returns None
 where the file cannot be cut safely; the caller (genad_eval.predictions) then reads it whole.
 
@@ -291,6 +292,7 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
     key starts in the byte range ``span`` of the file of ``_TASK``; None when the range cannot be read member
     by member."""
     from genad_eval import json_members
+    from genad_eval.prediction_skeleton import packed_from_bytes
 
     name, evaluated = _TASK[0], _TASK[1]
     tables = _tables()
@@ -299,16 +301,23 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
     if buf is None:
         return None
     try:
-        with _NoGC(), memoryview(buf) as whole:
+        with _NoGC():
             for member in json_members.member_values(buf, *span):
                 if member is None:
                     return None
                 token, start, end = member
-                with whole[start:end] as value:
-                    try:
-                        entry = _loads(value)
-                    except ValueError:
-                        return None
+                text = buf[start:end]
+                packed = packed_from_bytes(text, tables)     # the usual case: no Python objects per number
+                if packed is not None:
+                    del text
+                    json_members.release(buf, start, end)
+                    out.append((token, packed if token in evaluated else None))
+                    continue
+                try:
+                    entry = _loads(text)
+                except ValueError:
+                    return None
+                del text
                 json_members.release(buf, start, end)
                 if token not in evaluated:
                     out.append((token, None))
