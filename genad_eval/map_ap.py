@@ -160,12 +160,32 @@ def buffers_intersect(a: np.ndarray, b: np.ndarray, radius: float = 2.0) -> bool
 
 def _pair_chamfer(p: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact CD of pairs (k, N, 2) × (k, M, 2) and the squared distances (k, N, M)."""
+    d2 = _squared_distances(p, g)
+    return 0.5 * (np.sqrt(d2.min(axis=2)).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1)), d2
+
+
+def _squared_distances(p: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """(k, N, M) squared distances (px − gx)² + (py − gy)² of pairs (k, N, 2) × (k, M, 2)."""
     d2 = p[:, :, None, 0] - g[:, None, :, 0]
     d2 *= d2
     dy = p[:, :, None, 1] - g[:, None, :, 1]
     dy *= dy
     d2 += dy
-    return 0.5 * (np.sqrt(d2.min(axis=2)).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1)), d2
+    return d2
+
+
+def _bbox(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) corners (n, 2) of polylines (n, N, 2): x and y reduced apart (an (n, N, 2) array reduced
+    over its middle axis is more than ten times slower; the values are the same)."""
+    x, y = lines[..., 0], lines[..., 1]
+    return np.stack([x.min(axis=1), y.min(axis=1)], axis=1), np.stack([x.max(axis=1), y.max(axis=1)], axis=1)
+
+
+def _point_norms(v: np.ndarray) -> np.ndarray:
+    """‖v‖ over the last axis of length 2: sqrt(x² + y²), the values of ``np.linalg.norm(v, axis=-1)``
+    without its slow reduction over an axis of two."""
+    x, y = v[..., 0], v[..., 1]
+    return np.sqrt(x * x + y * y)
 
 
 def _vertices_in_rects(v: np.ndarray, line: np.ndarray, nearest: np.ndarray, radius: float) -> np.ndarray:
@@ -219,7 +239,7 @@ class _Coarse:
         self.of_point = np.abs(np.arange(n_points)[:, None] - idx[None, :]).argmin(axis=1)   # (N,) coarse slot
         self.slot_size = np.bincount(self.of_point, minlength=len(idx)) / n_points           # (C,) share
         self.points = lines[:, idx]                                                           # (n, C, 2)
-        self.offset = np.linalg.norm(lines - lines[:, idx[self.of_point]], axis=2)            # (n, N)
+        self.offset = _point_norms(lines - lines[:, idx[self.of_point]])                      # (n, N)
         starts = np.searchsorted(self.of_point, np.arange(len(idx)))                          # of_point is sorted
         self.slot_offset = np.maximum.reduceat(self.offset, starts, axis=1)                   # (n, C) max per slot
         self.max_offset = self.offset.max(axis=1)                                             # (n,)
@@ -252,32 +272,42 @@ def _chamfer_lower_bound(cp: _Coarse, cg: _Coarse, a: np.ndarray, b: np.ndarray,
 def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray, cutoff: float,
                  radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Of the candidate pairs (a, b) of polylines pred (n, N, 2), gt (m, M, 2): those with CD ≤ cutoff whose
-    buffers intersect, and their exact CD."""
+    buffers intersect, and their exact CD. The bounds only select the pairs whose exact CD is computed; the
+    exact CD and the gate decide, so the result is that of computing every pair."""
     empty = (np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
     if len(a) == 0:
         return empty
-    lo_p, hi_p, lo_g, hi_g = pred.min(axis=1), pred.max(axis=1), gt.min(axis=1), gt.max(axis=1)
+    lo_p, hi_p = _bbox(pred)
+    lo_g, hi_g = _bbox(gt)
     gap = np.hypot(*np.maximum(np.maximum(lo_p[a] - hi_g[b], lo_g[b] - hi_p[a]), 0.0).T)
     keep = gap <= cutoff
     a, b = a[keep], b[keep]
     if len(a) == 0:
         return empty
+    # from here on only the polylines of the pairs left (row-wise computations: the same values)
+    used_p, a = np.unique(a, return_inverse=True)
+    used_g, b = np.unique(b, return_inverse=True)
+    pred, gt = pred[used_p], gt[used_g]
     coarse_p, coarse_g = _Coarse(pred), _Coarse(gt)
     keep = np.concatenate([_chamfer_lower_bound(coarse_p, coarse_g, a[s:s + _BOUND_CHUNK], b[s:s + _BOUND_CHUNK],
                                                 cutoff) <= cutoff for s in range(0, len(a), _BOUND_CHUNK)])
     a, b = a[keep], b[keep]
-    long_p = np.linalg.norm(np.diff(pred, axis=1), axis=2).sum(axis=1) >= _GATE_MIN_LENGTH_M
-    long_g = np.linalg.norm(np.diff(gt, axis=1), axis=2).sum(axis=1) >= _GATE_MIN_LENGTH_M
+    if len(a) == 0:
+        return empty
+    long_p = _point_norms(np.diff(pred, axis=1)).sum(axis=1) >= _GATE_MIN_LENGTH_M
+    long_g = _point_norms(np.diff(gt, axis=1)).sum(axis=1) >= _GATE_MIN_LENGTH_M
     out_a, out_b, out_cd = [], [], []
     for s in range(0, len(a), _PAIR_CHUNK):
         ca, cb = a[s:s + _PAIR_CHUNK], b[s:s + _PAIR_CHUNK]
         p, g = pred[ca], gt[cb]
-        cd, d2 = _pair_chamfer(p, g)
+        d2 = _squared_distances(p, g)
+        near_g = d2.argmin(axis=2)                                        # (k, N): each p's nearest g
+        to_g = np.take_along_axis(d2, near_g[..., None], axis=2)[..., 0]  # = d2.min(axis=2)
+        cd = 0.5 * (np.sqrt(to_g).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1))
         close = np.flatnonzero(cd <= cutoff)
         if len(close) == 0:
             continue
-        d2 = d2[close]
-        gated = _gate(p[close], g[close], d2.argmin(axis=2), d2.argmin(axis=1),
+        gated = _gate(p[close], g[close], near_g[close], d2[close].argmin(axis=1),
                       long_p[ca[close]] & long_g[cb[close]], radius)
         close = close[gated]
         out_a.append(ca[close])
@@ -285,7 +315,7 @@ def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray,
         out_cd.append(cd[close])
     if not out_a:
         return empty
-    return np.concatenate(out_a), np.concatenate(out_b), np.concatenate(out_cd)
+    return used_p[np.concatenate(out_a)], used_g[np.concatenate(out_b)], np.concatenate(out_cd)
 
 
 def chamfer_matrix(pred: Sequence[np.ndarray], gt: Sequence[np.ndarray], settings: MapSettings = VAD,
