@@ -23,7 +23,8 @@ The rule, per class (ids of ``genad_data.classes.MAP_CLASSES``):
   crossing is cut) are therefore kept: a crossing stays a closed ring.
 * **boundary (2)**: the same with the union of the ``road_segment`` and ``lane`` polygons, but the rings are
   intersected with the patch *shrunk* by 0.2 m, so edges cut by the patch become open polylines ending 0.2 m
-  inside it, and rings fully inside stay closed (first point == last point).
+  inside it, and rings fully inside stay closed (first point == last point); the union is taken over a block
+  of the map rather than the clipped pieces (see below).
 
 Where VAD's instance splitter raises ``NotImplementedError`` (a clipped geometry that is a Point or a
 GeometryCollection, e.g. a divider that only touches the patch), we keep the line parts (line-merged, for rings)
@@ -33,17 +34,32 @@ build) are skipped at load and counted in ``LocationMap.skipped``. Coordinates a
 elements within a class are whatever GEOS's union gives (VAD's rule leaves them open; its permutation-equivalent
 GT tries every start vertex of a closed ring).
 
-One deliberate difference in the order of operations: VAD rotates every clipped polygon into the local frame and
-then takes the union; we take the union in the global frame and rotate it. The result is the same in exact
-arithmetic, but neighbouring map polygons share nodes (a lane's edge lies on its road segment's edge), and after
-the rotation those edges are only nearly coincident: GEOS's floating-point union then leaves zero-width spikes
-and slivers that change with the GEOS version. In the global frame the shared coordinates are identical and the
-union is clean (and the same across GEOS versions).
+Two deliberate differences in the order of operations, both the same in exact arithmetic:
+
+* VAD rotates every clipped polygon into the local frame and then takes the union; we take the union in the
+  global frame and rotate it. Neighbouring map polygons share nodes (a lane's edge lies on its road segment's
+  edge), and after the rotation those edges are only nearly coincident: GEOS's floating-point union then leaves
+  zero-width spikes and slivers that change with the GEOS version. In the global frame the shared coordinates are
+  identical and the union is clean (and the same across GEOS versions).
+* Boundaries: VAD clips each road segment and lane to the patch and unions the pieces; we union the whole
+  polygons that meet a fixed block of the map (``BOUNDARY_CELL_M`` grid, 2 × 2 cells; ``_BoundaryBlock``,
+  built once per block and shared by every patch inside it) and cut that union's rings with the shrunk patch.
+  (∪ Aᵢ) ∩ P = ∪ (Aᵢ ∩ P), and the patch's own edges, which the clipped union has and the block's has not, lie
+  outside the shrunk box, so the polylines are the same; only the last bits of a vertex computed by GEOS (where
+  a ring crosses the shrunk box, where two polygons' edges cross) can differ (≤ 3e-11 m on the 800 keyframes of
+  a 20-scene val set), besides the start vertex of a closed ring and the order of the elements, which were
+  never promised. Dividers and crossings are clipped per patch as VAD does, bit for bit as before.
+
+``LocationMap.scene_map_columns`` (and ``RouteMap.scene_columns``) take all the keyframes of a scene at once:
+the same values as one ``map_columns`` per keyframe, with the map queried and clipped for all of them together.
 """
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass
+from functools import cached_property
+from itertools import accumulate
+from typing import Callable, Sequence
 
 import numpy as np
 import shapely
@@ -67,6 +83,13 @@ VAD_PATCH_SIZE_M = (VAD_MAP_PATCH_Y_M[1] - VAD_MAP_PATCH_Y_M[0], VAD_MAP_PATCH_X
 #: VAD's fixed number of points per polyline.
 
 
+#: Side (m) of the grid cells of the boundary unions: a patch's boundary is cut from the union of the road segments
+#: and lanes that meet the 2 × 2 cells from the cell of its lower-left corner (``_block_key``), so it must be no
+#: larger than a cell (the map patches' bounding boxes are at most 82 m).
+BOUNDARY_CELL_M = 100.0
+_BOUNDARY_CHUNK_SEGMENTS = 32
+_BOUNDARY_BLOCKS_KEPT = 64
+
 _LINE_LAYERS = ("road_divider", "lane_divider")
 _CROSSING_LAYER = "ped_crossing"
 _BOUNDARY_LAYERS = ("road_segment", "lane")
@@ -85,18 +108,22 @@ class LocalPatch:
     x_range_m: tuple[float, float]
     y_range_m: tuple[float, float]
 
-    @property
+    @cached_property
     def _rotation(self) -> np.ndarray:
         c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
         return np.array([[c, -s], [s, c]])
 
+    @cached_property
+    def _origin(self) -> np.ndarray:
+        return np.asarray(self.origin_xy, dtype=np.float64)
+
     def to_local(self, xy_global: np.ndarray) -> np.ndarray:
         """Points (N, 2) from the global frame to the local frame."""
-        return (np.asarray(xy_global, dtype=np.float64) - self.origin_xy) @ self._rotation
+        return (np.asarray(xy_global, dtype=np.float64) - self._origin) @ self._rotation
 
     def to_global(self, xy_local: np.ndarray) -> np.ndarray:
         """Points (N, 2) from the local frame to the global frame."""
-        return np.asarray(xy_local, dtype=np.float64) @ self._rotation.T + self.origin_xy
+        return np.asarray(xy_local, dtype=np.float64) @ self._rotation.T + self._origin
 
     def box(self, margin_m: float = 0.0) -> shapely.Polygon:
         """The rectangle in the local frame, grown by ``margin_m`` on every side (shrunk if negative)."""
@@ -141,14 +168,17 @@ class _Layer:
         array = np.array(geometries, dtype=object)
         return cls(array, shapely.STRtree(array))
 
-    def clipped(self, patch: LocalPatch) -> np.ndarray:
-        """The non-empty intersections with the patch, in map-file order, in the global frame."""
-        patch_global = patch.global_polygon()
-        index = np.sort(self.tree.query(patch_global, predicate="intersects"))
-        if index.size == 0:
-            return np.empty(0, dtype=object)
-        clipped = shapely.intersection(self.geometries[index], patch_global)
-        return clipped[~shapely.is_empty(clipped)]
+    def clipped(self, patch_polygons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The non-empty intersections with each patch (``patch_polygons``: their rectangles in the global frame),
+        in the global frame: (patch index, clipped geometry) of each, by patch, then in map-file order."""
+        if not len(self.geometries):
+            return np.zeros(0, np.intp), np.empty(0, dtype=object)
+        pairs = self.tree.query(patch_polygons, predicate="intersects")
+        order = np.lexsort((pairs[1], pairs[0]))
+        patch, index = pairs[0][order], pairs[1][order]
+        clipped = shapely.intersection(self.geometries[index], patch_polygons[patch])
+        keep = ~shapely.is_empty(clipped)
+        return patch[keep], clipped[keep]
 
 
 def _line_parts(geometry: shapely.Geometry) -> tuple[list[shapely.LineString], int]:
@@ -177,21 +207,6 @@ def _oriented_rings(union: shapely.Geometry) -> list[shapely.LinearRing]:
             + [r if r.is_ccw else shapely.reverse(r) for r in interiors])
 
 
-def _ring_polylines(ring: shapely.LinearRing, clip_box: shapely.Polygon) -> tuple[list[shapely.LineString], int]:
-    """The parts of a ring inside ``clip_box``, line-merged (VAD's rule), and the count of non-line parts dropped."""
-    clipped = shapely.intersection(ring, clip_box)
-    lines, dropped = _line_parts(clipped)
-    if len(lines) > 1:
-        lines, _ = _line_parts(shapely.line_merge(shapely.MultiLineString(lines)))
-    return lines, dropped
-
-
-def _union(geometries: np.ndarray) -> shapely.Geometry:
-    """The union of the polygon parts of clipped polygons (an intersection of polygons is polygonal already)."""
-    polygons = [p for g in geometries for p in shapely.get_parts(g) if p.geom_type == "Polygon" and not p.is_empty]
-    return shapely.unary_union(polygons)
-
-
 class LocationMap:
     """The three vector-map classes of one location in the global frame, indexed for patch queries.
 
@@ -208,6 +223,7 @@ class LocationMap:
         self._dividers = [_Layer.of(self._lines(map_expansion, name)) for name in _LINE_LAYERS]
         self._crossings = _Layer.of(self._valid_polygons(map_expansion, _CROSSING_LAYER))
         self._boundary_sources = [_Layer.of(self._valid_polygons(map_expansion, name)) for name in _BOUNDARY_LAYERS]
+        self._blocks: OrderedDict[tuple[int, int, int, int], _BoundaryBlock | None] = OrderedDict()
         from genad_data.convert.route_map import RouteMap      # (it builds on LocalPatch, defined here)
         #: the drivable area, intersections, lanes and route of the simulation-based planning score
         self.route = RouteMap(map_expansion)
@@ -252,11 +268,13 @@ class LocationMap:
     def vectors(self, patch: LocalPatch) -> list[tuple[int, np.ndarray]]:
         """(class id, vertices (P, 2) in the patch's local frame, metres) of every element, in VAD's order:
         road dividers, lane dividers, crossings, boundaries."""
-        out: list[tuple[int, shapely.LineString]] = []
-        out += [(DIVIDER, line) for line in self._divider_lines(patch)]
-        out += [(PED_CROSSING, line) for line in self._crossing_lines(patch)]
-        out += [(BOUNDARY, line) for line in self._boundary_lines(patch)]
-        return [(cls, shapely.get_coordinates(line)) for cls, line in out]
+        classes, points = self._elements([patch])
+        return [(cls, p) for cls, p in zip(classes[0], points[0])]
+
+    def vectors_many(self, patches: Sequence[LocalPatch]) -> list[list[tuple[int, np.ndarray]]]:
+        """``vectors`` of each patch (the same values), the map queried for all of them at once."""
+        classes, points = self._elements(list(patches))
+        return [[(cls, p) for cls, p in zip(c, ps)] for c, ps in zip(classes, points)]
 
     def map_columns(self, ego2global: np.ndarray, lidar2ego: np.ndarray) -> dict:
         """The shard columns of the vector map of a keyframe with ego pose ``ego2global`` (4x4, ego→global) and
@@ -267,46 +285,331 @@ class LocationMap:
           ground-plane frame;
         * ``map_bevplanner_class`` / ``map_bevplanner_points_m``: BEV-Planner's patch (``bevplanner_patch``),
           ego frame.
+
+        ``scene_map_columns`` gives the columns of many keyframes at once (the same values, faster).
         """
-        ego2global = np.asarray(ego2global, dtype=np.float64)
-        out = {}
-        for prefix, patch in (("map", ego_patch(ego2global)),
-                              ("map_lidar", vad_patch(ego2global @ np.asarray(lidar2ego, dtype=np.float64))),
-                              ("map_bevplanner", bevplanner_patch(ego2global))):
-            vectors = self.vectors(patch)
-            out[f"{prefix}_class"] = [cls for cls, _ in vectors]
-            out[f"{prefix}_points_m"] = [points.tolist() for _, points in vectors]
+        return self.scene_map_columns([ego2global], [lidar2ego])[0]
+
+    def scene_map_columns(self, ego2global_scene: Sequence[np.ndarray],
+                          lidar2ego_scene: Sequence[np.ndarray]) -> list[dict]:
+        """``map_columns(ego2global_scene[k], lidar2ego_scene[k])`` for every k, in order, the map queried for
+        all the keyframes at once (any keyframes: the values of one do not depend on the others)."""
+        patches = []
+        for ego2global, lidar2ego in zip(ego2global_scene, lidar2ego_scene, strict=True):
+            ego2global = np.asarray(ego2global, dtype=np.float64)
+            patches += [ego_patch(ego2global), vad_patch(ego2global @ np.asarray(lidar2ego, dtype=np.float64)),
+                        bevplanner_patch(ego2global)]
+        classes, points = self._elements(patches, as_lists=True)
+        n = len(_COLUMN_PREFIXES)
+        return [{key: value for j, prefix in enumerate(_COLUMN_PREFIXES)
+                 for key, value in ((f"{prefix}_class", classes[n * k + j]), (f"{prefix}_points_m", points[n * k + j]))}
+                for k in range(len(patches) // n)]
+
+    def _elements(self, patches: list[LocalPatch], as_lists: bool = False) -> tuple[list[list[int]], list[list]]:
+        """Per patch: the class ids and the vertices (local frame; arrays, or nested lists if ``as_lists``) of
+        its elements: road dividers, lane dividers, crossings, boundaries."""
+        if not patches:
+            return [], []
+        polygons = global_polygons(patches)
+        dividers = self._divider_points(patches, polygons)
+        crossings = self._crossing_lines(patches, polygons)
+        boundaries = self._boundary_lines(patches, polygons)
+        lines = np.array([g for i in range(len(patches)) for g in crossings[i] + boundaries[i]], dtype=object)
+        line_points = shapely.get_coordinates(lines)
+        line_counts = shapely.get_num_coordinates(lines).tolist()
+        blocks, counts, classes = [], [], []
+        line, start = 0, 0
+        for i, (divider_points, divider_counts) in enumerate(dividers):
+            n_lines = len(crossings[i]) + len(boundaries[i])
+            patch_counts = divider_counts + line_counts[line:line + n_lines]
+            end = start + sum(patch_counts[len(divider_counts):])
+            blocks += [divider_points, line_points[start:end]]
+            counts.append(patch_counts)
+            classes.append([DIVIDER] * len(divider_counts) + [PED_CROSSING] * len(crossings[i])
+                           + [BOUNDARY] * len(boundaries[i]))
+            line, start = line + n_lines, end
+        points = np.concatenate(blocks)
+        flat = points.tolist() if as_lists else points           # one conversion for all the vertices
+        bounds = list(accumulate(n for patch_counts in counts for n in patch_counts))
+        elements = [flat[a:b] for a, b in zip([0] + bounds[:-1], bounds)]
+        ends = list(accumulate(len(patch_counts) for patch_counts in counts))
+        return classes, [elements[a:b] for a, b in zip([0] + ends[:-1], ends)]
+
+    def _divider_points(self, patches: list[LocalPatch], polygons: np.ndarray) -> list[tuple[np.ndarray, list[int]]]:
+        """Per patch: the vertices (local frame, (P, 2), part after part) and the vertex counts of its road then
+        lane divider parts (map-file order), clipped in the global frame."""
+        owners, geometries = [], []
+        for layer in self._dividers:
+            owner, clipped = layer.clipped(polygons)
+            owners.append(owner)
+            geometries.append(clipped)
+        owner, clipped = np.concatenate(owners), np.concatenate(geometries)
+        order = np.argsort(owner, kind="stable")
+        owner, clipped = owner[order], clipped[order]
+        lines: list[list[shapely.LineString]] = [[] for _ in patches]
+        is_line = shapely.get_type_id(clipped) == shapely.GeometryType.LINESTRING
+        for i, geometry, line in zip(owner.tolist(), clipped, is_line.tolist()):
+            if line:
+                lines[i].append(geometry)
+            else:
+                parts, dropped = _line_parts(geometry)
+                lines[i] += parts
+                self._count_dropped("divider", dropped)
+        out = []
+        for patch, patch_lines in zip(patches, lines):
+            if not patch_lines:
+                out.append((np.zeros((0, 2)), []))
+                continue
+            local = patch.to_local(shapely.get_coordinates(patch_lines))       # one transform per patch
+            out.append((local, shapely.get_num_coordinates(patch_lines).tolist()))
         return out
 
-    def _divider_lines(self, patch: LocalPatch) -> list[shapely.LineString]:
-        lines = []
-        for layer in self._dividers:
-            for geometry in shapely.transform(layer.clipped(patch), patch.to_local):
-                parts, dropped = _line_parts(geometry)
-                lines += parts
-                self._count_dropped("divider", dropped)
-        return lines
+    def _crossing_lines(self, patches: list[LocalPatch], polygons: np.ndarray) -> list[list[shapely.LineString]]:
+        """Per patch: the crossing polylines (local frame) of the union of the crossings clipped to it (the union
+        in the global frame)."""
+        owner, clipped = self._crossings.clipped(polygons)
+        parts, part_of = shapely.get_parts(clipped, return_index=True)
+        keep = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
+        parts, part_owner = parts[keep], owner[part_of[keep]]
+        if not len(parts):
+            return [[] for _ in patches]
+        first = np.flatnonzero(np.r_[True, np.diff(part_owner) != 0])
+        union_owner = part_owner[first]
+        rank = np.arange(len(parts)) - np.repeat(first, np.diff(np.r_[first, len(parts)]))
+        table = np.full((len(first), int(rank.max()) + 1), None, dtype=object)
+        table[np.repeat(np.arange(len(first)), np.diff(np.r_[first, len(parts)])), rank] = parts
+        unions = to_local_each(shapely.union_all(table, axis=1), union_owner, patches)
+        boxes = _boxes([patches[i] for i in union_owner], +RING_MARGIN_M)
+        return self._rings_to_lines(len(patches), unions, union_owner, boxes, "ped_crossing")
 
-    def _crossing_lines(self, patch: LocalPatch) -> list[shapely.LineString]:
-        union = shapely.transform(_union(self._crossings.clipped(patch)), patch.to_local)
-        return self._rings_to_lines(union, patch.box(+RING_MARGIN_M), "ped_crossing")
+    def _rings_to_lines(self, n_patches: int, unions: np.ndarray, owner: np.ndarray, clip_boxes: np.ndarray,
+                        name: str) -> list[list[shapely.LineString]]:
+        """Per patch: the polylines (``_merged_line_parts``) of every oriented ring (``_oriented_rings``) of its
+        union, clipped: ``unions[u]`` is the union of patch ``owner[u]`` in its local frame, ``clip_boxes[u]`` its
+        box."""
+        out: list[list[shapely.LineString]] = [[] for _ in range(n_patches)]
+        rings, ring_union = _oriented_rings_many(unions)
+        if not len(rings):
+            return out
+        clipped = shapely.intersection(rings, clip_boxes[ring_union])
+        is_line = shapely.get_type_id(clipped) == shapely.GeometryType.LINESTRING
+        for i, geometry, line in zip(owner[ring_union].tolist(), clipped, is_line.tolist()):
+            if line:
+                out[i].append(geometry)
+            else:
+                parts, dropped = _merged_line_parts(geometry)
+                out[i] += parts
+                self._count_dropped(name, dropped)
+        return out
 
-    def _boundary_lines(self, patch: LocalPatch) -> list[shapely.LineString]:
-        union = shapely.unary_union([_union(layer.clipped(patch)) for layer in self._boundary_sources])
-        union = shapely.transform(union, patch.to_local)
-        return self._rings_to_lines(union, patch.box(-RING_MARGIN_M), "boundary")
+    def _boundary_lines(self, patches: list[LocalPatch], polygons: np.ndarray) -> list[list[shapely.LineString]]:
+        """Per patch: the boundary polylines (local frame), cut from the rings of its block's road ∪ lane union
+        (``_BoundaryBlock``)."""
+        out: list[list[shapely.LineString]] = [[] for _ in patches]
+        by_block: dict[tuple[int, int, int, int], list[int]] = {}
+        for i, bounds in enumerate(shapely.bounds(polygons).tolist()):
+            by_block.setdefault(_block_key(bounds), []).append(i)
+        for key, members in by_block.items():
+            block = self._boundary_block(key)
+            if block is None:
+                continue
+            lines, dropped = block.lines([patches[i] for i in members], polygons[members])
+            self._count_dropped("boundary", dropped)
+            for i, patch_lines in zip(members, lines):
+                out[i] = patch_lines
+        return out
 
-    def _rings_to_lines(self, union: shapely.Geometry, clip_box: shapely.Polygon, name: str) -> list[shapely.LineString]:
-        lines = []
-        for ring in _oriented_rings(union):
-            parts, dropped = _ring_polylines(ring, clip_box)
-            lines += parts
-            self._count_dropped(name, dropped)
-        return lines
+    def _boundary_block(self, key: tuple[int, int, int, int]) -> "_BoundaryBlock | None":
+        """The boundary rings of the road ∪ lane union over the block ``key`` (built once, the last
+        ``_BOUNDARY_BLOCKS_KEPT`` kept); None where the block meets no polygon."""
+        if key in self._blocks:
+            self._blocks.move_to_end(key)
+            return self._blocks[key]
+        i, j, ni, nj = key
+        square = shapely.box(i * BOUNDARY_CELL_M, j * BOUNDARY_CELL_M, (i + ni) * BOUNDARY_CELL_M,
+                             (j + nj) * BOUNDARY_CELL_M)
+        sources = [layer.geometries[np.sort(layer.tree.query(square, predicate="intersects"))]
+                   for layer in self._boundary_sources if len(layer.geometries)]
+        polygons = np.concatenate(sources) if sources else np.empty(0, dtype=object)
+        block = _BoundaryBlock.of(_oriented_rings(shapely.unary_union(polygons))) if len(polygons) else None
+        self._blocks[key] = block
+        if len(self._blocks) > _BOUNDARY_BLOCKS_KEPT:
+            self._blocks.popitem(last=False)
+        return block
 
     def _count_dropped(self, class_name: str, count: int) -> None:
         if count:
             self.dropped[f"{class_name}.non_line_part"] += count
+
+
+_COLUMN_PREFIXES = ("map", "map_lidar", "map_bevplanner")
+
+
+def global_polygons(patches: Sequence[LocalPatch]) -> np.ndarray:
+    """``patch.global_polygon()`` of each patch (the same coordinates: each box's 5 vertices through
+    ``to_global``), built at once."""
+    corners = np.stack([patch.to_global(_box_coordinates(patch)) for patch in patches])
+    return shapely.polygons(corners)
+
+
+def _box_coordinates(patch: LocalPatch, margin_m: float = 0.0) -> np.ndarray:
+    """The vertices (5, 2) of ``patch.box(margin_m)``, in shapely's order (counter-clockwise from (x1, y0))."""
+    (x0, x1), (y0, y1) = patch.x_range_m, patch.y_range_m
+    x0, y0, x1, y1 = x0 - margin_m, y0 - margin_m, x1 + margin_m, y1 + margin_m
+    return np.array([[x1, y0], [x1, y1], [x0, y1], [x0, y0], [x1, y0]], dtype=np.float64)
+
+
+def _boxes(patches: list[LocalPatch], margin_m: float) -> np.ndarray:
+    """``patch.box(margin_m)`` of each patch, built at once."""
+    if not patches:
+        return np.empty(0, dtype=object)
+    ranges = np.array([(*p.x_range_m, *p.y_range_m) for p in patches], dtype=np.float64)
+    return shapely.box(ranges[:, 0] - margin_m, ranges[:, 2] - margin_m, ranges[:, 1] + margin_m,
+                       ranges[:, 3] + margin_m)
+
+
+def to_local_each(geometries: np.ndarray, owner: np.ndarray, patches: Sequence[LocalPatch]) -> np.ndarray:
+    """``shapely.transform(geometries[i], patches[owner[i]].to_local)`` for every i (``owner`` ascending), with one
+    ``to_local`` per patch for all its geometries: numpy's matmul gives the same rows for any block of two or more
+    rows, so this is the arithmetic of one ``shapely.transform`` per geometry (a single row takes another path:
+    one-point geometries are transformed on their own)."""
+    geometries = np.array(geometries, dtype=object, copy=True)
+    coordinates = shapely.get_coordinates(geometries)
+    if not len(coordinates):
+        return geometries
+    counts = shapely.get_num_coordinates(geometries)
+    single = np.repeat(counts == 1, counts)
+    ends = np.cumsum(np.bincount(np.asarray(owner, dtype=np.intp), weights=counts,
+                                 minlength=len(patches)).astype(np.intp)).tolist()
+    local = np.empty_like(coordinates)
+    start = 0
+    for patch, end in zip(patches, ends):
+        if end > start:
+            if single[start:end].any():
+                for row in range(start, end):
+                    if single[row]:
+                        local[row:row + 1] = patch.to_local(coordinates[row:row + 1])
+                rows = start + np.flatnonzero(~single[start:end])
+                if len(rows):
+                    local[rows] = patch.to_local(coordinates[rows])
+            else:
+                local[start:end] = patch.to_local(coordinates[start:end])
+        start = end
+    return shapely.set_coordinates(geometries, local)
+
+
+def _oriented_rings_many(unions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``_oriented_rings`` of each union, at once: the rings (in each union's order) and the union of each."""
+    polygons, polygon_of = shapely.get_parts(unions, return_index=True)
+    keep = (shapely.get_type_id(polygons) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(polygons)
+    polygons, polygon_of = polygons[keep], polygon_of[keep]
+    exteriors = shapely.get_exterior_ring(polygons)
+    ccw = shapely.is_ccw(exteriors)
+    exteriors[ccw] = shapely.reverse(exteriors[ccw])
+    n_holes = shapely.get_num_interior_rings(polygons)
+    owner = np.repeat(np.arange(len(polygons)), n_holes)
+    interiors = shapely.get_interior_ring(polygons[owner], np.arange(len(owner)) - np.repeat(
+        np.cumsum(n_holes) - n_holes, n_holes))
+    cw = ~shapely.is_ccw(interiors)
+    interiors[cw] = shapely.reverse(interiors[cw])
+    rings = np.concatenate([exteriors, interiors])
+    union_of = np.concatenate([polygon_of, polygon_of[owner]])
+    order = np.argsort(union_of, kind="stable")           # per union: its exteriors, then its interiors
+    return rings[order], union_of[order]
+
+
+def _block_key(bounds: Sequence[float]) -> tuple[int, int, int, int]:
+    """The block of grid cells (``BOUNDARY_CELL_M``) whose union serves a patch with global ``bounds`` (minx,
+    miny, maxx, maxy): (first column, first row, columns, rows), at least 2 × 2 cells from the cell of the
+    lower-left corner, so that every patch no larger than a cell has one block and lies inside it."""
+    x0, y0, x1, y1 = (float(v) / BOUNDARY_CELL_M for v in bounds)
+    i, j = int(np.floor(x0)), int(np.floor(y0))
+    return i, j, max(2, int(np.floor(x1)) - i + 1), max(2, int(np.floor(y1)) - j + 1)
+
+
+def _merged_line_parts(clipped: shapely.Geometry) -> tuple[list[shapely.LineString], int]:
+    """The line parts of a clipped ring, line-merged where there are several (VAD's rule), and the count of
+    non-line parts dropped."""
+    lines, dropped = _line_parts(clipped)
+    if len(lines) > 1:
+        lines, _ = _line_parts(shapely.line_merge(shapely.MultiLineString(lines)))
+    return lines, dropped
+
+
+@dataclass(frozen=True)
+class _BoundaryBlock:
+    """The oriented rings of a block's road ∪ lane union (global frame), cut into chunks of
+    ``_BOUNDARY_CHUNK_SEGMENTS`` segments (consecutive chunks of a ring share a vertex) with an STRtree over them."""
+
+    coordinates: np.ndarray     # (M, 2) the chunks' vertices, chunk after chunk
+    offsets: np.ndarray         # (C + 1,) chunk c is coordinates[offsets[c]:offsets[c + 1]]
+    ring: np.ndarray            # (C,) the ring of each chunk (rings in ``_oriented_rings`` order)
+    tree: shapely.STRtree
+
+    @classmethod
+    def of(cls, rings: list[shapely.LinearRing]) -> "_BoundaryBlock":
+        pieces, ring_of = [], []
+        for r, ring in enumerate(rings):
+            points = shapely.get_coordinates(ring)
+            segments = len(points) - 1
+            for a in range(0, segments, _BOUNDARY_CHUNK_SEGMENTS):
+                pieces.append(points[a:min(a + _BOUNDARY_CHUNK_SEGMENTS, segments) + 1])
+                ring_of.append(r)
+        counts = np.array([len(p) for p in pieces], dtype=np.intp)
+        coordinates = np.concatenate(pieces) if pieces else np.zeros((0, 2))
+        chunks = shapely.linestrings(coordinates, indices=np.repeat(np.arange(len(pieces)), counts))
+        return cls(coordinates, np.concatenate([[0], np.cumsum(counts)]), np.array(ring_of, dtype=np.intp),
+                   shapely.STRtree(chunks))
+
+    def lines(self, patches: list[LocalPatch], polygons: np.ndarray) -> tuple[list[list[shapely.LineString]], int]:
+        """Per patch (lying inside the block; ``polygons`` their global rectangles): the parts of the rings inside
+        the patch shrunk by RING_MARGIN_M, in the patch's local frame, line-merged per ring (VAD's boundary rule
+        applied to the rings of the union clipped to the patch: the patch's own edges lie outside the shrunk box,
+        so only the union's rings remain), and the number of non-line parts (points) left out."""
+        out: list[list[shapely.LineString]] = [[] for _ in patches]
+        pairs = self.tree.query(polygons)                 # chunks whose envelope meets the patch's
+        if not pairs.shape[1]:
+            return out, 0
+        order = np.lexsort((pairs[1], pairs[0]))
+        owner, chunk = pairs[0][order], pairs[1][order]
+        counts = self.offsets[chunk + 1] - self.offsets[chunk]
+        starts = np.repeat(self.offsets[chunk] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts)
+        gather = starts + np.arange(counts.sum())
+        coordinates = self.coordinates[gather]
+        local = np.empty_like(coordinates)
+        ends = np.cumsum(np.bincount(owner, weights=counts, minlength=len(patches)).astype(np.intp)).tolist()
+        start = 0
+        for patch, end in zip(patches, ends):          # the pairs are sorted by patch: one block of points each
+            if end > start:
+                local[start:end] = patch.to_local(coordinates[start:end])
+            start = end
+        lines = shapely.linestrings(local, indices=np.repeat(np.arange(len(chunk)), counts))
+        clipped = shapely.intersection(lines, _boxes(patches, -RING_MARGIN_M)[owner])
+        parts, part_of = shapely.get_parts(clipped, return_index=True)
+        kind = shapely.get_type_id(parts)
+        is_line = (kind == shapely.GeometryType.LINESTRING) & ~shapely.is_empty(parts)
+        dropped = int(np.count_nonzero(~is_line & ~shapely.is_empty(parts)))
+        parts, part_of = parts[is_line], part_of[is_line]
+        if not len(parts):
+            return out, dropped
+        # pieces of one ring (in one patch) that meet at a chunk joint or at the ring's start are merged
+        group = np.concatenate([[0], np.cumsum((np.diff(owner[part_of]) != 0)
+                                                | (np.diff(self.ring[chunk[part_of]]) != 0))])
+        starts = np.flatnonzero(np.r_[True, np.diff(group) != 0])
+        sizes = np.diff(np.r_[starts, len(parts)])
+        merged = np.array(parts, dtype=object)[starts]
+        several = np.flatnonzero(sizes > 1)
+        if len(several):
+            members = np.isin(group, several)
+            multi = shapely.multilinestrings(parts[members], indices=np.searchsorted(several, group[members]))
+            merged[several] = shapely.line_merge(multi)
+        for g, geometry in enumerate(merged):
+            i = int(owner[part_of[starts[g]]])
+            if sizes[g] == 1:
+                out[i].append(geometry)
+            else:
+                out[i] += _line_parts(geometry)[0]
+        return out, dropped
 
 
 def vad_patch_vectors(location_map: LocationMap, lidar2global: np.ndarray,
