@@ -26,10 +26,15 @@ between two consecutive ones found through the lane graph (``connectivity``, sho
 one and after the last one the lane graph is followed through the successor (predecessor) whose heading turns
 least, until the route reaches ``ROUTE_BEHIND_M`` / ``ROUTE_AHEAD_M``. Centrelines are the ``arcline_path_3``
 records discretised by ``genad_data.nuscenes.arcline``.
+
+``RouteMap.scene_columns`` gives the columns of a scene's keyframes at once (the values of ``columns`` per
+keyframe, bit for bit): the logged poses are placed on the lanes once per scene, the unions of the polygons met by
+a patch are memoised by that set of polygons (neighbouring keyframes mostly meet the same ones), chained route
+centrelines by their lanes, and the patches are clipped together.
 """
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass
 from typing import Final, Sequence
 
@@ -37,7 +42,7 @@ import numpy as np
 import shapely
 from shapely.errors import GEOSException
 
-from genad_data.convert.vector_map import LocalPatch
+from genad_data.convert.vector_map import LocalPatch, global_polygons, to_local_each
 from genad_data.frames import ground_pose, wrap_angle
 from genad_data.nuscenes.arcline import discretize_lane
 from genad_data.nuscenes.map_expansion import MapExpansion
@@ -51,6 +56,10 @@ ROUTE_AHEAD_M: Final[float] = 120.0
 ROUTE_MAX_HEADING_RAD: Final[float] = np.pi / 3
 #: Lanes searched between two lanes of the logged path.
 _MAX_GAP_LANES = 4
+#: Unions kept per layer group (``_UnionCache``) and poses kept by the ``lane_at`` memo.
+_UNION_CACHE_SIZE = 64
+_LANE_MEMO_SIZE = 1 << 16
+_CHAIN_MEMO_SIZE = 1024
 
 
 @dataclass(frozen=True)
@@ -97,7 +106,13 @@ class RouteMap:
                                    is_connector))
         self._lanes = lanes
         self._index = {lane.token: i for i, lane in enumerate(lanes)}
-        self._lane_tree = shapely.STRtree(np.array([lane.polygon for lane in lanes], dtype=object))
+        self._lane_polygons = np.array([lane.polygon for lane in lanes], dtype=object)
+        self._lane_tree = shapely.STRtree(self._lane_polygons)
+        self._lane_connector = np.array([lane.is_connector for lane in lanes], dtype=bool)
+        self._drivable_unions = _UnionCache(self._drivable)
+        self._intersection_unions = _UnionCache(self._intersections)
+        self._lane_memo: dict[tuple[float, float, float], int | None] = {}
+        self._chains: dict[tuple[int, ...], _Chain] = {}
         self._outgoing = [[self._index[t] for t in connectivity.get(lane.token, {}).get("outgoing", [])
                            if t in self._index] for lane in lanes]
         self._incoming = [[] for _ in lanes]
@@ -123,38 +138,99 @@ class RouteMap:
 
     def columns(self, ego2global_scene: Sequence[np.ndarray], k: int) -> dict:
         """The ``pdms_*`` columns of keyframe ``k`` of a scene whose keyframe ego poses (4x4, ego→global) are
-        ``ego2global_scene`` (all of them, in time order: the route follows the logged path to the scene's end)."""
-        x, y, yaw = ground_pose(ego2global_scene[k])
-        patch = LocalPatch((x, y), yaw, PDMS_PATCH_X_M, PDMS_PATCH_Y_M)
-        area = patch.global_polygon()
-        drivable = self._clipped_union(self._drivable, self._drivable_tree, area, patch)
-        intersections = self._clipped_union(self._intersections, self._intersection_tree, area, patch)
-        lanes = np.sort(self._lane_tree.query(area, predicate="intersects")) if self._lanes else np.zeros(0, int)
-        lane_wkb, lane_connector, kept = [], [], []
-        for i in lanes:
-            local = shapely.transform(shapely.intersection(self._lanes[i].polygon, area), patch.to_local)
-            local = shapely.simplify(local, LANE_SIMPLIFY_M, preserve_topology=True)
-            if not local.is_empty:
-                lane_wkb.append(shapely.to_wkb(local))
-                lane_connector.append(self._lanes[i].is_connector)
-                kept.append(int(i))
+        ``ego2global_scene`` (all of them, in time order: the route follows the logged path to the scene's end).
+
+        ``scene_columns`` gives every keyframe's columns at once (the same values, faster: the scene's poses are
+        placed on the lanes once, and the map is clipped for all the keyframes together)."""
         poses = np.array([ground_pose(m) for m in ego2global_scene[k:]])
-        route, route_lanes = self._route(poses)
-        return {"pdms_drivable_wkb": shapely.to_wkb(drivable), "pdms_intersection_wkb": shapely.to_wkb(intersections),
-                "pdms_lane_wkb": lane_wkb, "pdms_lane_is_connector": lane_connector,
-                "pdms_lane_on_route": [bool(i in route_lanes) for i, w in zip(kept, lane_wkb)],
-                "pdms_route_m": patch.to_local(route).tolist() if len(route) else []}
+        return self._columns_many(poses, [self._lane_at_memo(*p) for p in poses], [0])[0]
+
+    def scene_columns(self, ego2global_scene: Sequence[np.ndarray],
+                      keyframes: Sequence[int] | None = None) -> list[dict]:
+        """``columns(ego2global_scene, k)`` for each ``k`` of ``keyframes`` (default: every keyframe of the scene),
+        in that order."""
+        poses = np.array([ground_pose(m) for m in ego2global_scene]).reshape(-1, 3)
+        found = [self._lane_at_memo(*p) for p in poses]
+        return self._columns_many(poses, found, range(len(poses)) if keyframes is None else keyframes)
+
+    def _columns_many(self, poses: np.ndarray, found: list[int | None], keyframes: Sequence[int]) -> list[dict]:
+        """The columns of each of ``keyframes`` (indices into ``poses``: x, y, yaw of a scene's keyframes in time
+        order; ``found``: the lane of each, ``lane_at``)."""
+        keyframes = list(keyframes)
+        if not keyframes:
+            return []
+        patches = [LocalPatch((float(poses[k, 0]), float(poses[k, 1])), float(poses[k, 2]), PDMS_PATCH_X_M,
+                              PDMS_PATCH_Y_M) for k in keyframes]
+        areas = global_polygons(patches)
+        drivable = self._clipped_unions(self._drivable_unions, self._drivable_tree, areas, patches)
+        intersections = self._clipped_unions(self._intersection_unions, self._intersection_tree, areas, patches)
+        lanes = self._clipped_lanes(areas, patches)
+        out = []
+        for j, k in enumerate(keyframes):
+            lane_wkb, lane_connector, kept = lanes[j]
+            route, route_lanes = self._route(poses[k:], found[k:])
+            out.append({"pdms_drivable_wkb": drivable[j], "pdms_intersection_wkb": intersections[j],
+                        "pdms_lane_wkb": lane_wkb, "pdms_lane_is_connector": lane_connector,
+                        "pdms_lane_on_route": [i in route_lanes for i in kept],
+                        "pdms_route_m": patches[j].to_local(route).tolist() if len(route) else []})
+        return out
+
+    def _clipped_lanes(self, areas: np.ndarray,
+                       patches: list[LocalPatch]) -> list[tuple[list[bytes], list[bool], list[int]]]:
+        """Per patch (``areas``: their global rectangles): WKB (local frame, simplified), is-connector and index of
+        every lane meeting it, clipped to it, in index order; lanes whose clipped, simplified polygon is empty are
+        left out."""
+        out: list[tuple[list[bytes], list[bool], list[int]]] = [([], [], []) for _ in patches]
+        if not self._lanes:
+            return out
+        pairs = self._lane_tree.query(areas, predicate="intersects")
+        order = np.lexsort((pairs[1], pairs[0]))
+        owner, lanes = pairs[0][order], pairs[1][order]
+        clipped = shapely.intersection(self._lane_polygons[lanes], areas[owner])
+        local = shapely.simplify(to_local_each(clipped, owner, patches), LANE_SIMPLIFY_M, preserve_topology=True)
+        keep = ~shapely.is_empty(local)
+        owner, lanes, wkb = owner[keep], lanes[keep], shapely.to_wkb(local[keep])
+        connector = self._lane_connector[lanes].tolist()
+        ends = np.cumsum(np.bincount(owner, minlength=len(patches))).tolist()
+        lanes, wkb = lanes.tolist(), wkb.tolist()
+        for j, (a, b) in enumerate(zip([0] + ends[:-1], ends)):
+            out[j] = (wkb[a:b], connector[a:b], lanes[a:b])
+        return out
 
     @staticmethod
-    def _clipped_union(geometries: np.ndarray, tree: shapely.STRtree, area: shapely.Polygon,
-                       patch: LocalPatch) -> shapely.Geometry:
-        index = np.sort(tree.query(area, predicate="intersects")) if len(geometries) else np.zeros(0, int)
-        if not len(index):
-            return shapely.MultiPolygon()
-        union = shapely.intersection(shapely.unary_union(geometries[index]), area)
-        return shapely.transform(union, patch.to_local)
+    def _clipped_unions(unions: "_UnionCache", tree: shapely.STRtree, areas: np.ndarray,
+                        patches: list[LocalPatch]) -> list[bytes]:
+        """Per patch (``areas``: their global rectangles): the WKB of the union of the geometries meeting it (whole;
+        the union is memoised by that set), clipped to it, in its local frame."""
+        empty = shapely.to_wkb(shapely.MultiPolygon())
+        out = [empty] * len(patches)
+        if not len(unions.geometries):
+            return out
+        pairs = tree.query(areas, predicate="intersects")
+        order = np.lexsort((pairs[1], pairs[0]))
+        owner, index = pairs[0][order], pairs[1][order]
+        ends = np.cumsum(np.bincount(owner, minlength=len(patches))).tolist()
+        met = [j for j, (a, b) in enumerate(zip([0] + ends[:-1], ends)) if b > a]
+        if not met:
+            return out
+        union = np.array([unions.union(index[(ends[j - 1] if j else 0):ends[j]]) for j in met], dtype=object)
+        met_owner = np.array(met, dtype=np.intp)
+        clipped = shapely.intersection(union, areas[met_owner])
+        local = to_local_each(clipped, np.arange(len(met)), [patches[j] for j in met])
+        for j, wkb in zip(met, shapely.to_wkb(local).tolist()):
+            out[j] = wkb
+        return out
 
     # ------------------------------------------------------------------------------------------------ route
+
+    def _lane_at_memo(self, x: float, y: float, yaw: float) -> int | None:
+        """``lane_at``, memoised by pose (a scene's poses are placed once, not once per keyframe)."""
+        key = (x, y, yaw)
+        if key not in self._lane_memo:
+            if len(self._lane_memo) >= _LANE_MEMO_SIZE:
+                self._lane_memo.clear()
+            self._lane_memo[key] = self.lane_at(x, y, yaw)
+        return self._lane_memo[key]
 
     def lane_at(self, x: float, y: float, yaw: float) -> int | None:
         """The lane (index) containing the point whose centreline heading is within ROUTE_MAX_HEADING_RAD of
@@ -196,10 +272,11 @@ class RouteMap:
         end = 0 if at_start else -1
         return min(options, key=lambda c: abs(wrap_angle(self._lanes[c].centreline[end, 2] - heading)))
 
-    def _route(self, poses: np.ndarray) -> tuple[np.ndarray, set[int]]:
+    def _route(self, poses: np.ndarray, found: list[int | None] | None = None) -> tuple[np.ndarray, set[int]]:
         """(N, 2) route centreline (global) around the first of ``poses`` (x, y, yaw on the map) and the route's
-        lanes (indices); empty if the ego is on no lane."""
-        found = [self.lane_at(*p) for p in poses]
+        lanes (indices); empty if the ego is on no lane. ``found``: the lane of each pose (``lane_at``), if known."""
+        if found is None:
+            found = [self.lane_at(*p) for p in poses]
         if found[0] is None:
             return np.zeros((0, 2)), set()
         sequence = [found[0]]
@@ -213,16 +290,16 @@ class RouteMap:
                 sequence += [b for b in between if b not in sequence]
             sequence.append(lane)
         used = set(sequence)
-        points = self._points(sequence)
-        s_ego = _arc_position(points, poses[0, :2])
-        while _length(points) - s_ego < ROUTE_AHEAD_M:
+        chain = self._chain(sequence)
+        s_ego = chain.arc_position(poses[0, :2])
+        while chain.length - s_ego < ROUTE_AHEAD_M:
             nxt = self._straightest(self._outgoing[sequence[-1]], self._lanes[sequence[-1]].centreline[-1, 2],
                                     True, used)
             if nxt is None:
                 break
             sequence.append(nxt)
             used.add(nxt)
-            points = self._points(sequence)
+            chain = self._chain(sequence)
         while s_ego < ROUTE_BEHIND_M:
             prev = self._straightest(self._incoming[sequence[0]], self._lanes[sequence[0]].centreline[0, 2],
                                      False, used)
@@ -230,9 +307,20 @@ class RouteMap:
                 break
             sequence.insert(0, prev)
             used.add(prev)
-            points = self._points(sequence)
-            s_ego = _arc_position(points, poses[0, :2])
-        return _window(points, s_ego - ROUTE_BEHIND_M, s_ego + ROUTE_AHEAD_M), set(sequence)
+            chain = self._chain(sequence)
+            s_ego = chain.arc_position(poses[0, :2])
+        return chain.window(s_ego - ROUTE_BEHIND_M, s_ego + ROUTE_AHEAD_M), set(sequence)
+
+    def _chain(self, sequence: list[int]) -> "_Chain":
+        """The centrelines of ``sequence`` chained (``_points``), memoised by sequence (the keyframes of a scene
+        mostly share their route)."""
+        key = tuple(sequence)
+        chain = self._chains.get(key)
+        if chain is None:
+            if len(self._chains) >= _CHAIN_MEMO_SIZE:
+                self._chains.clear()
+            chain = self._chains[key] = _Chain(self._points(sequence))
+        return chain
 
     def _points(self, sequence: list[int]) -> np.ndarray:
         """The centrelines of ``sequence`` chained (x, y), repeated joints dropped."""
@@ -241,15 +329,26 @@ class RouteMap:
         return pts[keep]
 
 
+class _Chain:
+    """A route polyline (global, metres) and what the route asks of it: its length (``_length``), the arc position
+    of a point (the nearest point's, GEOS's ``line_locate_point``) and windows sampled along it (``_window``)."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = points
+        self.length = _length(points)
+        self._line = shapely.LineString(points) if len(points) > 1 else None
+
+    def arc_position(self, xy: np.ndarray) -> float:
+        if self._line is None:
+            return 0.0
+        return float(shapely.line_locate_point(self._line, shapely.Point(*xy)))
+
+    def window(self, s0: float, s1: float) -> np.ndarray:
+        return _window(self.points, s0, s1)
+
+
 def _length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
-
-
-def _arc_position(points: np.ndarray, xy: np.ndarray) -> float:
-    """Arc length (m) of the point of the polyline nearest to ``xy``."""
-    if len(points) < 2:
-        return 0.0
-    return float(shapely.line_locate_point(shapely.LineString(points), shapely.Point(*xy)))
 
 
 def _window(points: np.ndarray, s0: float, s1: float) -> np.ndarray:
@@ -257,7 +356,56 @@ def _window(points: np.ndarray, s0: float, s1: float) -> np.ndarray:
     included."""
     if len(points) < 2:
         return np.zeros((0, 2))
-    line = shapely.LineString(points)
-    s0, s1 = max(s0, 0.0), min(s1, line.length)
+    s0, s1 = max(s0, 0.0), min(s1, _line_length(points))
     n = max(int(np.ceil((s1 - s0) / ROUTE_RESOLUTION_M)) + 1, 2)
-    return shapely.get_coordinates(shapely.line_interpolate_point(line, np.linspace(s0, s1, n)))
+    return interpolate_points(points, np.linspace(s0, s1, n))
+
+
+def _line_length(points: np.ndarray) -> float:
+    """``shapely.LineString(points).length``: GEOS sums the segment lengths sqrt(dx² + dy²) in order."""
+    d = np.diff(np.asarray(points, dtype=np.float64), axis=0)
+    return float(np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))[-1])
+
+
+def interpolate_points(points: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The points (M, 2) at arc lengths ``s`` (M,) along the polyline ``points`` (N ≥ 2, 2): the values of
+    ``shapely.line_interpolate_point(LineString(points), s)`` (GEOS's ``LengthIndexedLine``: segment lengths
+    summed from the start; the first segment whose end lies beyond ``s``; ``p0 + (p1 - p0) * fraction``; a
+    negative ``s`` counts from the end; beyond the ends, the end points), computed at once for all ``s`` instead of
+    walking the line once per point."""
+    points = np.asarray(points, dtype=np.float64)
+    s = np.asarray(s, dtype=np.float64)
+    d = points[1:] - points[:-1]
+    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
+    end = np.cumsum(seg)                       # sequential sums, as GEOS accumulates them
+    before = np.concatenate([[0.0], end[:-1]])
+    s = np.where(s < 0.0, end[-1] + s, s)
+    i = np.minimum(np.searchsorted(end, s, side="right"), len(seg) - 1)    # the first segment ending beyond s
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = (s - before[i]) / seg[i]
+        out = d[i] * frac[:, None] + points[i]
+    out = np.where((frac <= 0.0)[:, None], points[i], out)
+    out = np.where((frac >= 1.0)[:, None], points[i + 1], out)
+    out = np.where((s >= end[-1])[:, None], points[-1], out)
+    return np.where((s <= 0.0)[:, None], points[0], out)
+
+
+class _UnionCache:
+    """Unions of subsets of ``geometries`` (given by sorted indices), the most recent ``_UNION_CACHE_SIZE`` kept:
+    neighbouring keyframes mostly meet the same polygons, and a union depends only on its inputs."""
+
+    def __init__(self, geometries: np.ndarray):
+        self.geometries = geometries
+        self._unions: OrderedDict[bytes, shapely.Geometry] = OrderedDict()
+
+    def union(self, index: np.ndarray) -> shapely.Geometry:
+        key = np.asarray(index, dtype=np.int64).tobytes()
+        union = self._unions.get(key)
+        if union is None:
+            union = shapely.unary_union(self.geometries[index])
+            self._unions[key] = union
+            if len(self._unions) > _UNION_CACHE_SIZE:
+                self._unions.popitem(last=False)
+        else:
+            self._unions.move_to_end(key)
+        return union
