@@ -37,7 +37,7 @@ import pyarrow.parquet as pq
 
 from genad_data.atomic_io import replace, swap_folders, write_json
 from genad_data.classes import CAMERA_CHANNELS, LIDAR_CHANNEL, LOCATIONS
-from genad_data.convert.boxes import box_columns
+from genad_data.convert.boxes import SceneBoxes
 from genad_data.convert.cameras import VERIFY_IMAGES, camera_columns
 from genad_data.convert.ego import ScenePoses, ego_columns
 from genad_data.convert.vector_map import LocationMap
@@ -187,6 +187,7 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
     split = ctx.splits[scene["name"]]
     rows, skipped = [], []
     poses = ScenePoses(tables, samples)
+    boxes = SceneBoxes(tables, samples)
     for k, sample in enumerate(samples):
         try:
             row = {"sample_token": sample["token"], "scene_token": scene["token"], "scene_name": scene["name"],
@@ -196,7 +197,7 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
             ego2global = np.asarray(row["ego2global"], dtype=np.float64).reshape(4, 4)
             row.update(camera_columns(tables, sample, ego2global, cfg.image_scale, read_images=cfg.include_images,
                                       verify_images=cfg.verify_images))
-            row.update(box_columns(tables, sample, ego2global))
+            row.update(boxes.columns(k, ego2global))
             row.update(lmap.map_columns(ego2global, np.asarray(row["lidar2ego"], dtype=np.float64).reshape(4, 4)))
             row.update(lmap.route.columns(poses.all_ego2global(), k))  # the PDMS route follows the logged path
         except DatasetError as exc:
