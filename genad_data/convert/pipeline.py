@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -188,18 +187,28 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
     rows, skipped = [], []
     poses = ScenePoses(tables, samples)
     boxes = SceneBoxes(tables, samples)
+    # the maps of every keyframe whose pose reads (the others fail in their ego columns first)
+    readable = [k for k in range(len(samples)) if poses.ego2global[k] is not None and poses.lidar2ego[k] is not None]
+    maps = dict(zip(readable, lmap.scene_map_columns([poses.ego2global[k] for k in readable],
+                                                     [poses.lidar2ego[k] for k in readable])))
+    try:                                   # the PDMS route follows the logged path: it needs every pose
+        routes, route_error = lmap.route.scene_columns(poses.all_ego2global()), None
+    except DatasetError as exc:
+        routes, route_error = None, exc
     for k, sample in enumerate(samples):
         try:
             row = {"sample_token": sample["token"], "scene_token": scene["token"], "scene_name": scene["name"],
                    "location": location, "timestamp_us": int(sample["timestamp"]), "index_in_scene": k,
                    "prev_sample_token": sample["prev"], "next_sample_token": sample["next"], "split": split}
             row.update(ego_columns(tables, samples, k, can, poses))
-            ego2global = np.asarray(row["ego2global"], dtype=np.float64).reshape(4, 4)
+            ego2global = poses.ego2global[k]
             row.update(camera_columns(tables, sample, ego2global, cfg.image_scale, read_images=cfg.include_images,
                                       verify_images=cfg.verify_images))
             row.update(boxes.columns(k, ego2global))
-            row.update(lmap.map_columns(ego2global, np.asarray(row["lidar2ego"], dtype=np.float64).reshape(4, 4)))
-            row.update(lmap.route.columns(poses.all_ego2global(), k))  # the PDMS route follows the logged path
+            row.update(maps[k])
+            if route_error is not None:
+                raise route_error
+            row.update(routes[k])
         except DatasetError as exc:
             if not cfg.skip_bad:
                 raise
