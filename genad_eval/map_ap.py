@@ -35,14 +35,18 @@ as in VAD (the map is planar). So:
 
 **Speed.** A sample's TP/FP only depend on which pairs have CD ≤ the largest threshold (1.5 m) and on the exact
 CD of those pairs: a prediction whose best pair is above it is an FP at every threshold whichever GT it picks.
-So instead of VAD's all-pairs matrix the evaluator computes, over batches of samples at once: a bounding-box
-gap (CD ≥ gap), an exact lower bound of CD from every 9th resampled point, the exact CD for the pairs left, and
-the buffer gate only for the pairs with CD ≤ 1.5 m — by a sufficient test (an interior vertex of one polyline,
-which lies in its own buffer, lies inside the 2 m offset rectangle of a segment of the other, which lies in the
-other's buffer; 5 cm margin at the sides and the flat caps) and, where that test does not decide, by shapely's
-buffers. ``chamfer_matrix(..., cutoff=None)`` is the plain all-pairs matrix (VAD's), the reference the tests
-compare with. ``workers > 1`` scores batches of samples in forked processes. Measured on a 2-core VM with 25 GT
-and 50 predicted elements per sample: ≈ 7 ms per sample serially (a third of it in ``resample_polyline``).
+So instead of VAD's all-pairs matrix the evaluator computes, over batches of samples at once: the gap of the
+pair's vertex bounding boxes (CD ≥ gap; only the polylines of the pairs within 1.5 m are resampled at all, by
+``resample_groups``, which gives the points of resampling each sample's polylines together), the gap of the
+resampled points' boxes, an exact lower bound of CD from every 9th resampled point, the exact CD for the pairs
+left, and the buffer gate only for the pairs with CD ≤ 1.5 m — by a sufficient test (an interior vertex of one
+polyline, which lies in its own buffer, lies inside the 2 m offset rectangle of a segment of the other, which
+lies in the other's buffer; 5 cm margin at the sides and the flat caps) and, where that test does not decide,
+by shapely's buffers. ``chamfer_matrix(..., cutoff=None)`` is the plain all-pairs matrix (VAD's), the
+reference the tests compare with. ``workers > 1`` scores batches of samples in forked processes. Measured on a
+2-core VM, one process, 1000 samples of the val-sized benchmark (50 predicted elements of 20 points kept per
+sample): ≈ 2.0 ms per sample against the sparse GT map (10 elements), ≈ 4.6 ms against the nuScenes-dense one
+(24 elements); docs/evaluation.md, Performance.
 
 Presets: ``VAD`` (= ``GENAD`` = MapTR's logic). ``STRICT`` is the same object: the documented artefacts (Q11:
 flat-cap gating of collinear pieces, zero-length predictions never matching, argmax-only matching as in VOC)
@@ -353,18 +357,86 @@ def chamfer_matrix(pred: Sequence[np.ndarray], gt: Sequence[np.ndarray], setting
     return out
 
 
+# ------------------------------------------------------------------------------------------------ resampling
+
+def resample_groups(groups: Sequence[Sequence[np.ndarray]], n: int, select: np.ndarray | None = None) -> np.ndarray:
+    """``resample_polylines(group, n)`` of every group, concatenated ((sum of the group sizes, n, 2)), with the
+    very same values, bit for bit, but in one pass over all groups (a few dozen numpy calls instead of that
+    many per group: a map AP batch resamples 2 × 128 groups). ``select`` (bool, one per polyline of the
+    concatenation): only the rows of those polylines, (select.sum(), n, 2) — still those of resampling whole
+    groups (every polyline shifts the arc-length axis of the ones after it in its group, so that part is done
+    for all of them; the points, most of the work, only for the selected ones).
+
+    ``resample_polylines`` lays a group's polylines on one arc-length axis, each shifted past the previous one,
+    so a polyline's points depend (in the last bits) on the polylines before it in its group. Here every group
+    keeps its own axis: the running sums are taken along the rows of per-group (or per-polyline) padded arrays,
+    which add in the same order as the 1-D sums of ``resample_polylines`` (cumulative sums are sequential;
+    its ``bincount`` of the segment lengths too), and the search on the axis is made per group. Tested against
+    ``resample_polylines`` for equality (tests/genad_eval/test_map_ap.py).
+    """
+    lines = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for group in groups for p in group]
+    n_lines = len(lines)
+    if n_lines == 0:
+        return np.zeros((0, n, 2))
+    counts = np.fromiter(map(len, lines), dtype=np.int64, count=n_lines)
+    if counts.min() == 0:
+        raise ValueError("resample_polyline: empty polyline")
+    per_group = np.array([len(g) for g in groups], dtype=np.int64)
+    n_groups = len(per_group)
+    group_of_line = np.repeat(np.arange(n_groups), per_group)
+    pts = np.concatenate(lines)
+    total = len(pts)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    group_points = np.bincount(group_of_line, weights=counts, minlength=n_groups).astype(np.int64)
+    group_first = np.concatenate([[0], np.cumsum(group_points)[:-1]])
+    # seg[k]: the segment from point k to k + 1, 0 at every polyline's end (as resample_polylines zeroes the
+    # joins between the polylines of a group; the join between groups does not exist there: also 0 here)
+    seg = np.zeros(total)
+    seg[:-1] = _point_norms(np.diff(pts, axis=0))
+    seg[starts[1:] - 1] = 0.0
+    line_of_point = np.repeat(np.arange(n_lines), counts)
+    group_of_point = group_of_line[line_of_point]
+    local = np.arange(total) - group_first[group_of_point]          # the point's index within its group
+    # cum: resample_polylines' concatenate([0], cumsum(seg of the group)), one row per group
+    rows = np.zeros((n_groups, int(group_points.max()) + 1))
+    rows[group_of_point, local + 1] = seg
+    cum = np.cumsum(rows, axis=1)[group_of_point, local]
+    # lengths: its bincount of the segments, i.e. their sequential sum per polyline, one row per polyline
+    width = max(int(counts.max()) - 1, 1)
+    segs = np.zeros((n_lines, width))
+    within = np.arange(total) - starts[line_of_point]
+    real = within < counts[line_of_point] - 1
+    segs[line_of_point[real], within[real]] = seg[real]
+    lengths = np.cumsum(segs, axis=1)[:, -1]
+    # base: concatenate([0], cumsum(lengths + 1)[:-1]) per group
+    index_in_group = np.arange(n_lines) - np.repeat(np.concatenate([[0], np.cumsum(per_group)[:-1]]), per_group)
+    shifted = np.zeros((n_groups, int(per_group.max()) + 1))
+    shifted[group_of_line, index_in_group + 1] = lengths + 1.0
+    base = np.cumsum(shifted, axis=1)[group_of_line, index_in_group]
+    axis = cum - cum[starts][line_of_point] + base[line_of_point]
+    if select is not None:
+        chosen = np.flatnonzero(select)
+        base, lengths, starts, counts = base[chosen], lengths[chosen], starts[chosen], counts[chosen]
+        per_group = np.bincount(group_of_line[chosen], minlength=n_groups)
+        n_lines = len(chosen)
+    targets = base[:, None] + np.linspace(0.0, 1.0, n)[None, :] * lengths[:, None]       # (L, n)
+    idx = np.empty((n_lines, n), dtype=np.int64)
+    first_line = 0
+    for g in np.flatnonzero(per_group):
+        a, b = group_first[g], group_first[g] + group_points[g]
+        last_line = first_line + per_group[g]
+        idx[first_line:last_line] = np.searchsorted(axis[a:b], targets[first_line:last_line], side="right") - 1 + a
+        first_line = last_line
+    lo = starts[:, None]
+    hi = (starts + counts - 2)[:, None]
+    idx = np.clip(idx, lo, np.maximum(hi, lo))
+    nxt = np.minimum(idx + 1, (starts + counts - 1)[:, None])
+    span = axis[nxt] - axis[idx]
+    frac = np.where(span > 0.0, (targets - axis[idx]) / np.where(span > 0.0, span, 1.0), 0.0)
+    return pts[idx] + (pts[nxt] - pts[idx]) * np.clip(frac, 0.0, 1.0)[..., None]
+
+
 # ------------------------------------------------------------------------------------------------ scoring
-
-@dataclass
-class _ClassBatch:
-    """Polylines of one class over a batch of samples (sorted by sample; predictions in descending score)."""
-
-    pred: list[np.ndarray]
-    pred_sample: list[int]
-    pred_score: list[float]
-    gt: list[np.ndarray]
-    gt_sample: list[int]
-
 
 def _same_sample_pairs(p_sample: np.ndarray, g_sample: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Every (prediction, GT) index pair of the same sample (both index arrays sorted by sample)."""
@@ -382,27 +454,33 @@ def _same_sample_pairs(p_sample: np.ndarray, g_sample: np.ndarray) -> tuple[np.n
     return p_start[group] + offset // g_count[group], g_start[group] + offset % g_count[group]
 
 
-def _batch_tp(batch: _ClassBatch, settings: MapSettings) -> np.ndarray:
-    """(thresholds, predictions) TP flags of one class over a batch (rule 3 of the module docstring)."""
-    n_pred = len(batch.pred)
+def _class_tp(pred: Sequence[np.ndarray | None], gt: Sequence[np.ndarray | None], a: np.ndarray, b: np.ndarray,
+              settings: MapSettings) -> np.ndarray:
+    """(thresholds, len(pred)) TP flags of one class over a batch (rule 3 of the module docstring), predictions
+    in per-sample descending score order, sorted by sample. (a[i], b[i]): the candidate (prediction, GT) pairs,
+    among them every pair of the same sample that can have CD ≤ the largest threshold; only their polylines
+    are needed (the others may be None)."""
+    n_pred = len(pred)
     thresholds = np.asarray(settings.thresholds, dtype=np.float64)
     tp = np.zeros((len(thresholds), n_pred), dtype=bool)
-    if n_pred == 0 or not batch.gt:
+    if n_pred == 0 or len(a) == 0:
         return tp
-    p_sample, g_sample = np.asarray(batch.pred_sample), np.asarray(batch.gt_sample)
-    gt = np.stack(batch.gt)
-    a_all, b_all = _same_sample_pairs(p_sample, g_sample)
+    used_g = np.unique(b)
+    gt_lines = np.stack([gt[j] for j in used_g])
+    b_local = np.searchsorted(used_g, b)
+    used_p = np.unique(a)
+    count_of = np.array([len(pred[i]) for i in used_p])
     found_a, found_b, found_cd = [], [], []
-    for count in sorted({len(x) for x in batch.pred}):
-        rows = np.flatnonzero(np.array([len(x) == count for x in batch.pred]))
-        pred = np.stack([batch.pred[r] for r in rows])
+    for count in np.unique(count_of):
+        rows = used_p[count_of == count]
+        lines = np.stack([pred[r] for r in rows])
         local = np.full(n_pred, -1)
         local[rows] = np.arange(len(rows))
-        sel = local[a_all] >= 0
-        ia, ib, cd = _close_pairs(pred, gt, local[a_all[sel]], b_all[sel], float(thresholds.max()),
+        sel = local[a] >= 0
+        ia, ib, cd = _close_pairs(lines, gt_lines, local[a[sel]], b_local[sel], float(thresholds.max()),
                                   settings.buffer_radius_m)
         found_a.append(rows[ia])
-        found_b.append(ib)
+        found_b.append(used_g[ib])
         found_cd.append(cd)
     a, b, cd = np.concatenate(found_a), np.concatenate(found_b), np.concatenate(found_cd)
     if len(a) == 0:
@@ -421,19 +499,29 @@ def _batch_tp(batch: _ClassBatch, settings: MapSettings) -> np.ndarray:
     return tp
 
 
-def _sample_predictions(pred: MapPredictions | None, settings: MapSettings) -> list[tuple[int, float, np.ndarray]]:
-    """(class, score, polyline) of the scored predictions of a sample, in descending score (rule 1)."""
+def _kept_predictions(pred: MapPredictions | None, settings: MapSettings) -> list[tuple[int, float, np.ndarray]]:
+    """(class, score, polyline as predicted) of the scored predictions of a sample, in descending score
+    (rule 1; resampled by the caller)."""
     if pred is None or len(pred.score) == 0:
         return []
     score = np.asarray(pred.score, dtype=np.float64)
     order = np.argsort(-score, kind="stable")
     if settings.top_k is not None:
         order = order[:settings.top_k]
-    kept = [i for i in order if len(np.asarray(pred.points[i]).reshape(-1, 2)) >= settings.min_points]
-    lines = [np.asarray(pred.points[i], dtype=np.float64).reshape(-1, 2) for i in kept]
-    if settings.same_sample_num and lines:
-        lines = list(resample_polylines(lines, settings.num_points))
-    return [(int(pred.label[i]), float(score[i]), pts) for i, pts in zip(kept, lines)]
+    lines = [(int(i), np.asarray(pred.points[i], dtype=np.float64).reshape(-1, 2)) for i in order]
+    return [(int(pred.label[i]), float(score[i]), line) for i, line in lines if len(line) >= settings.min_points]
+
+
+def _boxes(lines: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) corners (n, 2) of the vertices of each polyline (n ≥ 1, each with ≥ 1 vertex)."""
+    pts = np.concatenate(lines)
+    starts = np.concatenate([[0], np.cumsum([len(x) for x in lines])[:-1]])
+    return np.minimum.reduceat(pts, starts, axis=0), np.maximum.reduceat(pts, starts, axis=0)
+
+
+#: Slack (m) of the vertex bounding-box test: resampled points lie on the segments, inside the box of the
+#: polyline's vertices but for rounding (≈ 1e-12 m at the largest coordinates).
+_BOX_SLACK_M = 1e-6
 
 
 def _voc_area_ap(recall: np.ndarray, precision: np.ndarray) -> float:
@@ -465,21 +553,63 @@ def _key(threshold: float) -> str:
 
 def _score_samples(pairs: Sequence[tuple[SampleGT, MapPredictions | None]], frame: str,
                    settings: MapSettings) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """Per class: (scores (n,), TP flags (thresholds, n), number of GT) of a batch of samples."""
+    """Per class: (scores (n,), TP flags (thresholds, n), number of GT) of a batch of samples.
+
+    The same as resampling every polyline and comparing every (prediction, GT) pair of a sample and class, but
+    only the polylines of the pairs whose vertex bounding boxes lie within the largest threshold (plus
+    ``_BOX_SLACK_M``) are resampled: the CD of any other pair exceeds it (every resampled point lies in its
+    polyline's box, so the boxes' gap is at most the distance of any two points), and a prediction without
+    such a pair is a false positive at every threshold. The resampling is ``resample_groups`` of the sample's
+    whole groups, so the points are those of resampling each sample's polylines together."""
     n_cls = len(MAP_CLASSES)
-    batches = [_ClassBatch([], [], [], [], []) for _ in range(n_cls)]
+    cutoff = float(max(settings.thresholds))
+    gt_groups, gt_cls, gt_smp = [], [], []
+    pr_groups, pr_cls, pr_score, pr_smp = [], [], [], []
     for s, (gt, pred) in enumerate(pairs):
         clipped = gt_map(gt, frame)
-        resampled = resample_polylines([line for _, line in clipped], settings.num_points) if clipped else []
-        for (cls, _), line in zip(clipped, resampled):
-            batches[cls].gt.append(line)
-            batches[cls].gt_sample.append(s)
-        for cls, score, line in _sample_predictions(pred, settings):
-            if 0 <= cls < n_cls:
-                batches[cls].pred.append(line)
-                batches[cls].pred_sample.append(s)
-                batches[cls].pred_score.append(score)
-    return [(np.asarray(b.pred_score, dtype=np.float64), _batch_tp(b, settings), len(b.gt)) for b in batches]
+        gt_groups.append([line for _, line in clipped])
+        gt_cls += [c for c, _ in clipped]
+        gt_smp += [s] * len(clipped)
+        kept = _kept_predictions(pred, settings)
+        pr_groups.append([line for _, _, line in kept])
+        pr_cls += [c for c, _, _ in kept]
+        pr_score += [x for _, x, _ in kept]
+        pr_smp += [s] * len(kept)
+    gt_lines = [line for g in gt_groups for line in g]
+    pr_lines = [line for g in pr_groups for line in g]
+    gt_cls, gt_smp = np.array(gt_cls, dtype=np.int64), np.array(gt_smp, dtype=np.int64)
+    pr_cls, pr_smp = np.array(pr_cls, dtype=np.int64), np.array(pr_smp, dtype=np.int64)
+    pr_score = np.array(pr_score, dtype=np.float64)
+    # the candidate pairs of every class (indices into the class's predictions and GT, both in sample order)
+    candidates = []
+    need_gt, need_pr = np.zeros(len(gt_lines), bool), np.zeros(len(pr_lines), bool)
+    if gt_lines and pr_lines:
+        lo_g, hi_g = _boxes(gt_lines)
+        lo_p, hi_p = _boxes(pr_lines)
+    for c in range(n_cls):
+        ip, ig = np.flatnonzero(pr_cls == c), np.flatnonzero(gt_cls == c)
+        a, b = _same_sample_pairs(pr_smp[ip], gt_smp[ig])
+        if len(a):
+            pa, gb = ip[a], ig[b]
+            gap = np.hypot(*np.maximum(np.maximum(lo_p[pa] - hi_g[gb], lo_g[gb] - hi_p[pa]), 0.0).T)
+            keep = gap <= cutoff + _BOX_SLACK_M
+            a, b = a[keep], b[keep]
+            need_pr[ip[a]] = need_gt[ig[b]] = True
+        candidates.append((ip, ig, a, b))
+    gt_points: list[np.ndarray | None] = [None] * len(gt_lines)
+    for j, line in zip(np.flatnonzero(need_gt), resample_groups(gt_groups, settings.num_points, need_gt)):
+        gt_points[j] = line
+    if settings.same_sample_num:
+        pr_points: list[np.ndarray | None] = [None] * len(pr_lines)
+        for j, line in zip(np.flatnonzero(need_pr), resample_groups(pr_groups, settings.num_points, need_pr)):
+            pr_points[j] = line
+    else:
+        pr_points = pr_lines
+    out = []
+    for ip, ig, a, b in candidates:
+        tp = _class_tp([pr_points[i] for i in ip], [gt_points[j] for j in ig], a, b, settings)
+        out.append((pr_score[ip], tp, len(ig)))
+    return out
 
 
 #: (pairs, frame, settings) of the evaluation in progress, read by forked workers (copy-on-write, no pickling).

@@ -279,3 +279,33 @@ def test_workers_give_the_serial_result(monkeypatch):
     parallel = evaluate_map_detailed(samples, "lidar", VAD, workers=2)
     assert serial.metrics == parallel.metrics
     np.testing.assert_array_equal(serial.curves["divider"][1.0].precision, parallel.curves["divider"][1.0].precision)
+
+
+def test_resample_groups_gives_the_points_of_resampling_each_group_alone():
+    """Bit for bit, also for the selected rows only, with rings, repeated points, single points and zero lengths."""
+    from genad_data.polylines import resample_polylines
+
+    rng = np.random.default_rng(5)
+    for trial in range(120):
+        groups = []
+        for _ in range(int(rng.integers(1, 9))):
+            group = []
+            for _ in range(int(rng.integers(0, 7))):
+                n_pts = int(rng.choice([1, 2, 3, 7, 20]))
+                pts = np.cumsum(rng.normal(0, rng.choice([1e-7, 0.5, 30.0]), (n_pts, 2)), axis=0) + rng.normal(0, 1e3, 2)
+                kind = rng.random()
+                if kind < 0.15 and n_pts > 2:
+                    pts[-1] = pts[0]
+                elif kind < 0.3 and n_pts > 1:
+                    pts[1] = pts[0]
+                elif kind < 0.4:
+                    pts[:] = pts[0]
+                group.append(pts)
+            groups.append(group)
+        n = int(rng.choice([2, 20, 100]))
+        ref = [resample_polylines(g, n) if g else np.zeros((0, n, 2)) for g in groups]
+        ref = np.concatenate(ref)
+        got = map_ap.resample_groups(groups, n)
+        assert got.shape == ref.shape and np.array_equal(got, ref)
+        select = rng.random(len(ref)) < 0.4
+        assert np.array_equal(map_ap.resample_groups(groups, n, select), ref[select])
