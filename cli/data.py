@@ -35,9 +35,15 @@ def main() -> None:
 @click.option("--version", default="v1.0-mini", show_default=True,
               type=click.Choice(["v1.0-mini", "v1.0-trainval", "v1.0-test"]), help="Dataset version folder; also picks the scene names.")
 @click.option("--workers", default=1, show_default=True, help="Processes simulating scenes in parallel.")
+@click.option("--sweeps", is_flag=True,
+              help="Also the non-keyframe sample_data and ego_pose records (cameras 12 Hz, LIDAR_TOP 20 Hz, radars 13 Hz) "
+                   "and radar keyframes, as nuScenes has them; keyframes stay as without. No files for them unless --sweep-blobs.")
+@click.option("--sweep-blobs", is_flag=True,
+              help="With --sweeps: write their files too (LIDAR_TOP ray cast per sweep: slow; camera JPEGs unless "
+                   "--no-images; empty radar clouds).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synth(out: Path, num_scenes: int, seed: int, keyframes_per_scene: int, location: str, image_size: str,
-          no_images: bool, version: str, workers: int, quiet: bool) -> None:
+          no_images: bool, version: str, workers: int, sweeps: bool, sweep_blobs: bool, quiet: bool) -> None:
     """Write a synthetic driving dataset to OUT, laid out exactly like nuScenes.
 
     A procedural town (multi-lane roads, intersections, crosswalks, sidewalks) with traffic, pedestrians
@@ -50,7 +56,7 @@ def synth(out: Path, num_scenes: int, seed: int, keyframes_per_scene: int, locat
     try:
         cfg = SynthConfig(out_dir=out, version=version, num_scenes=num_scenes, keyframes_per_scene=keyframes_per_scene,
                           seed=seed, location=location, image_width=width, image_height=height,
-                          write_images=not no_images, workers=workers)
+                          write_images=not no_images, workers=workers, sweeps=sweeps, sweep_blobs=sweep_blobs)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     summary = synthesize(cfg, progress=not quiet)

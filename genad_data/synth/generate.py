@@ -4,6 +4,7 @@ Output under ``out_dir``::
 
     <version>/*.json                13 tables (streamed scene by scene; each file written atomically)
     samples/CAM_*/<log>__<CH>__<utime>.jpg, samples/LIDAR_TOP/...pcd.bin   keyframe blobs
+    sweeps/<CH>/...                 non-keyframe blobs (only with ``sweep_blobs``; see ``sweeps.py``)
     maps/expansion/<location>.json  map expansion 1.3 for all four locations (the unused ones empty)
     maps/<token>.png                semantic-prior rasters named by map.json
     can_bus/scene-XXXX_<message>.json   CAN messages (none for the scenes nuScenes has none for)
@@ -65,6 +66,16 @@ from genad_data.synth.scenario import (
     ego_box_center,
 )
 from genad_data.synth.solids import building_solid, solid_for
+from genad_data.synth.sweeps import (
+    RADAR_RATE_HZ,
+    SWEEP_CHANNELS,
+    SWEEP_TAIL_S,
+    agents_at,
+    channel_clock,
+    empty_radar_pcd,
+    radar_phase_us,
+    rate_hz,
+)
 from genad_data.synth.tables import TableSet, link_chain
 from genad_data.synth.town import Town, build_town, make_token
 
@@ -97,8 +108,12 @@ class SynthConfig:
     scenes_per_log: int = 12
     lidar_beams: int = 32
     lidar_azimuth_steps: int = 1084
+    sweeps: bool = False        # non-keyframe sample_data + ego_pose records (and radar keyframes); see sweeps.py
+    sweep_blobs: bool = False   # the files of those records too (sweep LiDAR is ray cast: slow)
 
     def __post_init__(self) -> None:
+        if self.sweep_blobs and not self.sweeps:
+            raise ValueError("--sweep-blobs writes the files of the sweeps: it needs --sweeps")
         if self.version not in VERSIONS:
             raise ValueError(f"--version must be one of {', '.join(VERSIONS)}, got {self.version!r}")
         if self.location not in LOCATIONS:
@@ -270,10 +285,7 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
         ego_xy = recording.ego.pose_at(t_rel)[0, :2]
         # Agents within sensor range; only those near enough to be annotated need a visibility (farther ones
         # cannot hide nearer ones from a camera).
-        agents = [a for a in recording.agents[k]
-                  if math.hypot(a.center_m[0] - ego_xy[0], a.center_m[1] - ego_xy[1]) < SENSOR_RANGE_M]
-        solids = [solid_for(a.category, a.center_m, a.size_wlh_m, a.yaw_rad, color_seed=seed * 100003 + a.agent_id,
-                            instance_id=a.agent_id, with_rider=a.with_rider) for a in agents]
+        agents, solids = _agents_in_range(recording.agents[k], ego_xy, seed)
         near = [s for s, a in zip(solids, agents)
                 if math.hypot(a.center_m[0] - ego_xy[0], a.center_m[1] - ego_xy[1]) < ANNOTATION_RADIUS_M + 4.0]
         buildings = world.buildings_near(ego_xy, BUILDING_RADIUS_M)
@@ -316,6 +328,10 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
 
     annotations, instances, categories = _annotate(candidates, seed, scene_name, tok)
     link_chain(samples)
+    if cfg.sweeps:
+        sample_data, sweep_poses = _sweeps(world, recording, scene_index, scene_name, start_us, logfile, samples,
+                                           sample_data, calib_tokens)
+        ego_poses += sweep_poses
     for records in sample_data.values():
         link_chain(records)
     scene = {"token": scene_token, "log_token": log_token, "nbr_samples": len(samples),
@@ -330,7 +346,13 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
                                 lambda t: _turn_signal(recording, t))
         write_can_bus(cfg.out_dir / "can_bus", scene_name, messages)
 
-    ordered_sd = [r for k in range(len(samples)) for ch in (LIDAR_CHANNEL, *CAMERA_CHANNELS) for r in (sample_data[ch][k],)]
+    if cfg.sweeps:   # a scene's sample_data in time order, and its ego poses in the same order
+        order = {ch: i for i, ch in enumerate(SWEEP_CHANNELS)}
+        ordered_sd = [r for _, _, r in sorted((r["timestamp"], order[ch], r) for ch, rs in sample_data.items() for r in rs)]
+        pose_of = {p["token"]: p for p in ego_poses}
+        ego_poses = [pose_of[r["ego_pose_token"]] for r in ordered_sd]
+    else:
+        ordered_sd = [r for k in range(len(samples)) for ch in (LIDAR_CHANNEL, *CAMERA_CHANNELS) for r in (sample_data[ch][k],)]
     return {"scene": [scene], "sample": samples, "sample_data": ordered_sd, "ego_pose": ego_poses,
             "sample_annotation": annotations, "instance": instances, "calibrated_sensor": calibrated}
 
@@ -387,10 +409,100 @@ def _annotate(candidates: dict, seed: int, scene_name: str, tok: dict) -> tuple[
     return annotations, instances, categories
 
 
-def _sd_record(token, sample_token, calib_token, filename, fmt, ts, width, height) -> dict:
+def _sd_record(token, sample_token, calib_token, filename, fmt, ts, width, height, key_frame=True) -> dict:
     return {"token": token, "sample_token": sample_token, "ego_pose_token": token,
-            "calibrated_sensor_token": calib_token, "timestamp": ts, "fileformat": fmt, "is_key_frame": True,
+            "calibrated_sensor_token": calib_token, "timestamp": ts, "fileformat": fmt, "is_key_frame": key_frame,
             "height": height, "width": width, "filename": filename}
+
+
+def _agents_in_range(agents: list, ego_xy, seed: int) -> tuple[list, list]:
+    """The agents within sensor range of the ego and their solids."""
+    agents = [a for a in agents if math.hypot(a.center_m[0] - ego_xy[0], a.center_m[1] - ego_xy[1]) < SENSOR_RANGE_M]
+    solids = [solid_for(a.category, a.center_m, a.size_wlh_m, a.yaw_rad, color_seed=seed * 100003 + a.agent_id,
+                        instance_id=a.agent_id, with_rider=a.with_rider) for a in agents]
+    return agents, solids
+
+
+# ---------------------------------------------------------------------------------------------- sweeps
+
+def _sweeps(world: _World, recording: SceneRecording, scene_index: int, scene_name: str, start_us: int, logfile: str,
+            samples: list[dict], keyframes: dict[str, list[dict]], calib_tokens: dict[str, str]
+            ) -> tuple[dict[str, list[dict]], list[dict]]:
+    """Every channel's records of the scene in time order — its keyframes (the given LIDAR_TOP and camera ones,
+    unchanged; new ones for the radars) and its sweeps (see ``sweeps.py``) — and the ego poses of the new
+    records. With ``sweep_blobs`` their files are written too."""
+    cfg, rig = world.cfg, world.rig
+    sample_ts = [s["timestamp"] for s in samples]
+    end_us = sample_ts[-1] + int(round(SWEEP_TAIL_S * 1e6))
+    cameras = {c.channel: c for c in rig.cameras}
+    chains: dict[str, list[dict]] = {}
+    new: list[tuple[str, dict]] = []
+    for channel in SWEEP_CHANNELS:
+        given = keyframes.get(channel)
+        if given is not None:
+            clock = channel_clock([r["timestamp"] for r in given], rate_hz(channel), given[0]["timestamp"], end_us, snap=True)
+        else:
+            clock = channel_clock(sample_ts, RADAR_RATE_HZ, sample_ts[0] + radar_phase_us(channel), end_us, snap=False)
+        if channel in cameras:
+            ext, fmt, width, height = "jpg", "jpg", cameras[channel].width, cameras[channel].height
+        else:
+            ext, fmt, width, height = ("pcd.bin" if channel == LIDAR_CHANNEL else "pcd"), "pcd", 0, 0
+        records = []
+        for t, k, key in zip(clock.times_us.tolist(), clock.sample_index().tolist(), clock.is_key_frame().tolist()):
+            if key and given is not None:
+                records.append(given[k])
+                continue
+            if key:
+                token, folder = make_token(cfg.seed, "sample_data", scene_name, channel, k), "samples"
+            else:
+                token, folder = make_token(cfg.seed, "sample_data", scene_name, channel, "sweep", t), "sweeps"
+            rec = _sd_record(token, samples[k]["token"], calib_tokens[channel],
+                             f"{folder}/{channel}/{logfile}__{channel}__{t}.{ext}", fmt, t, width, height, key_frame=key)
+            records.append(rec)
+            new.append((channel, rec))
+        chains[channel] = records
+    poses = recording.ego.pose_at(np.array([(rec["timestamp"] - start_us) / 1e6 for _, rec in new]))
+    ego_poses = [{"token": rec["token"], "timestamp": rec["timestamp"],
+                  "rotation": [float(v) for v in yaw_to_quaternion(yaw)], "translation": [float(x), float(y), 0.0]}
+                 for (_, rec), (x, y, yaw) in zip(new, poses)]
+    if cfg.sweep_blobs:
+        _write_sweep_blobs(world, recording, scene_index, start_us, new, poses)
+    return chains, ego_poses
+
+
+def _write_sweep_blobs(world: _World, recording: SceneRecording, scene_index: int, start_us: int,
+                       new: list[tuple[str, dict]], poses: np.ndarray) -> None:
+    """The files of the new records: LIDAR_TOP clouds ray cast at the sweep's own pose among the agents as
+    they are then (``sweeps.agents_at``); camera images rendered likewise (unless images are off); radar
+    files as empty clouds (radar is not simulated)."""
+    cfg = world.cfg
+    cameras = {c.channel: c for c in world.rig.cameras}
+    radar = empty_radar_pcd()
+    ground, ground_key = None, None
+    for i in sorted(range(len(new)), key=lambda j: new[j][1]["timestamp"]):
+        channel, rec = new[i]
+        path = cfg.out_dir / rec["filename"]
+        if channel not in cameras and channel != LIDAR_CHANNEL:
+            write_bytes(path, radar)
+            continue
+        if channel in cameras and not cfg.write_images:
+            continue
+        x, y, yaw = poses[i]
+        ego2global, ego_xy = pose_matrix_2d(x, y, yaw), np.array([x, y])
+        t_rel = (rec["timestamp"] - start_us) / 1e6
+        _, solids = _agents_in_range(agents_at(recording.keyframe_times_s, recording.agents, t_rel), ego_xy, cfg.seed)
+        solids += world.buildings_near(ego_xy, BUILDING_RADIUS_M)
+        if channel == LIDAR_CHANNEL:
+            rng = np.random.default_rng([cfg.seed, scene_index, 2, rec["timestamp"]])
+            points, _ = cast_lidar(ego2global @ world.lidar2ego, solids, rng,
+                                   beams=cfg.lidar_beams, azimuth_steps=cfg.lidar_azimuth_steps)
+            write_pcd_bin(path, points)
+            continue
+        if ground_key != rec["sample_token"]:   # one ground texture per keyframe interval (the ego moves < 10 m)
+            ground, ground_key = GroundScene.from_town(world.town, ego_xy, radius_m=90.0), rec["sample_token"]
+        calib = cameras[channel]
+        image = render_camera(ground, solids, ego2global @ cam2ego(calib), calib.intrinsic, calib.width, calib.height)
+        write_bytes(path, encode_jpeg(image, cfg.jpeg_quality))
 
 
 def _turn_signal(recording: SceneRecording, t_s: float) -> tuple[bool, bool]:
