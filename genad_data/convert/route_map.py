@@ -109,6 +109,8 @@ class RouteMap:
         self._lane_polygons = np.array([lane.polygon for lane in lanes], dtype=object)
         self._lane_tree = shapely.STRtree(self._lane_polygons)
         self._lane_connector = np.array([lane.is_connector for lane in lanes], dtype=bool)
+        self._lane_bounds = shapely.bounds(self._lane_polygons).reshape(-1, 4)
+        self._lane_alone = np.full(len(lanes), None, dtype=object)
         self._drivable_unions = _UnionCache(self._drivable)
         self._intersection_unions = _UnionCache(self._intersections)
         self._lane_memo: dict[tuple[float, float, float], int | None] = {}
@@ -186,7 +188,12 @@ class RouteMap:
         pairs = self._lane_tree.query(areas, predicate="intersects")
         order = np.lexsort((pairs[1], pairs[0]))
         owner, lanes = pairs[0][order], pairs[1][order]
-        clipped = shapely.intersection(self._lane_polygons[lanes], areas[owner])
+        if not len(lanes):
+            return out
+        clipped = np.empty(len(lanes), dtype=object)
+        inside = self._inside(lanes, owner, patches)
+        clipped[inside] = self._lane_clipped_alone(lanes[inside])
+        clipped[~inside] = shapely.intersection(self._lane_polygons[lanes[~inside]], areas[owner[~inside]])
         local = shapely.simplify(to_local_each(clipped, owner, patches), LANE_SIMPLIFY_M, preserve_topology=True)
         keep = ~shapely.is_empty(local)
         owner, lanes, wkb = owner[keep], lanes[keep], shapely.to_wkb(local[keep])
@@ -196,6 +203,29 @@ class RouteMap:
         for j, (a, b) in enumerate(zip([0] + ends[:-1], ends)):
             out[j] = (wkb[a:b], connector[a:b], lanes[a:b])
         return out
+
+    def _inside(self, lanes: np.ndarray, owner: np.ndarray, patches: list[LocalPatch]) -> np.ndarray:
+        """Whether lane ``lanes[i]`` lies strictly inside patch ``owner[i]`` (its bounding box does, by 1 mm)."""
+        x0, y0, x1, y1 = self._lane_bounds[lanes].T
+        corners = np.stack([np.c_[x0, y0], np.c_[x1, y0], np.c_[x0, y1], np.c_[x1, y1]], axis=1)   # (n, 4, 2)
+        origin = np.array([patches[i].origin_xy for i in owner.tolist()]).reshape(-1, 2)
+        yaw = np.array([patches[i].yaw_rad for i in owner.tolist()])
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        dx, dy = corners[..., 0] - origin[:, None, 0], corners[..., 1] - origin[:, None, 1]
+        x, y = dx * c + dy * s, dy * c - dx * s
+        margin = 1e-3
+        return ((x > PDMS_PATCH_X_M[0] + margin) & (x < PDMS_PATCH_X_M[1] - margin)
+                & (y > PDMS_PATCH_Y_M[0] + margin) & (y < PDMS_PATCH_Y_M[1] - margin)).all(axis=1)
+
+    def _lane_clipped_alone(self, lanes: np.ndarray) -> np.ndarray:
+        """A lane polygon clipped to any area that holds it strictly inside (the lane, as GEOS's overlay rebuilds it:
+        its own edges are the only ones in the result, so the result does not depend on the area), built once."""
+        missing = [i for i in set(lanes.tolist()) if self._lane_alone[i] is None]
+        if missing:
+            x0, y0, x1, y1 = self._lane_bounds[missing].T
+            self._lane_alone[missing] = shapely.intersection(self._lane_polygons[missing],
+                                                             shapely.box(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0))
+        return self._lane_alone[lanes]
 
     @staticmethod
     def _clipped_unions(unions: "_UnionCache", tree: shapely.STRtree, areas: np.ndarray,
@@ -337,6 +367,7 @@ class _Chain:
         self.points = points
         self.length = _length(points)
         self._line = shapely.LineString(points) if len(points) > 1 else None
+        self._arc = _ArcLengths(points) if len(points) > 1 else None
 
     def arc_position(self, xy: np.ndarray) -> float:
         if self._line is None:
@@ -344,7 +375,9 @@ class _Chain:
         return float(shapely.line_locate_point(self._line, shapely.Point(*xy)))
 
     def window(self, s0: float, s1: float) -> np.ndarray:
-        return _window(self.points, s0, s1)
+        if self._arc is None:
+            return np.zeros((0, 2))
+        return self._arc.window(s0, s1)
 
 
 def _length(points: np.ndarray) -> float:
@@ -356,38 +389,52 @@ def _window(points: np.ndarray, s0: float, s1: float) -> np.ndarray:
     included."""
     if len(points) < 2:
         return np.zeros((0, 2))
-    s0, s1 = max(s0, 0.0), min(s1, _line_length(points))
-    n = max(int(np.ceil((s1 - s0) / ROUTE_RESOLUTION_M)) + 1, 2)
-    return interpolate_points(points, np.linspace(s0, s1, n))
-
-
-def _line_length(points: np.ndarray) -> float:
-    """``shapely.LineString(points).length``: GEOS sums the segment lengths sqrt(dx² + dy²) in order."""
-    d = np.diff(np.asarray(points, dtype=np.float64), axis=0)
-    return float(np.cumsum(np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))[-1])
+    return _ArcLengths(points).window(s0, s1)
 
 
 def interpolate_points(points: np.ndarray, s: np.ndarray) -> np.ndarray:
     """The points (M, 2) at arc lengths ``s`` (M,) along the polyline ``points`` (N ≥ 2, 2): the values of
-    ``shapely.line_interpolate_point(LineString(points), s)`` (GEOS's ``LengthIndexedLine``: segment lengths
-    summed from the start; the first segment whose end lies beyond ``s``; ``p0 + (p1 - p0) * fraction``; a
-    negative ``s`` counts from the end; beyond the ends, the end points), computed at once for all ``s`` instead of
-    walking the line once per point."""
-    points = np.asarray(points, dtype=np.float64)
-    s = np.asarray(s, dtype=np.float64)
-    d = points[1:] - points[:-1]
-    seg = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
-    end = np.cumsum(seg)                       # sequential sums, as GEOS accumulates them
-    before = np.concatenate([[0.0], end[:-1]])
-    s = np.where(s < 0.0, end[-1] + s, s)
-    i = np.minimum(np.searchsorted(end, s, side="right"), len(seg) - 1)    # the first segment ending beyond s
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = (s - before[i]) / seg[i]
-        out = d[i] * frac[:, None] + points[i]
-    out = np.where((frac <= 0.0)[:, None], points[i], out)
-    out = np.where((frac >= 1.0)[:, None], points[i + 1], out)
-    out = np.where((s >= end[-1])[:, None], points[-1], out)
-    return np.where((s <= 0.0)[:, None], points[0], out)
+    ``shapely.line_interpolate_point(LineString(points), s)``, computed at once for all ``s`` instead of walking the
+    line once per point (``_ArcLengths``)."""
+    return _ArcLengths(points).at(np.asarray(s, dtype=np.float64))
+
+
+class _ArcLengths:
+    """A polyline (N ≥ 2, 2) with its segment lengths summed as GEOS sums them (``LineString.length``,
+    ``LengthIndexedLine``): sqrt(dx² + dy²) per segment, added in order."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = np.asarray(points, dtype=np.float64)
+        self.delta = self.points[1:] - self.points[:-1]
+        self.segment = np.sqrt(self.delta[:, 0] * self.delta[:, 0] + self.delta[:, 1] * self.delta[:, 1])
+        self.end = np.cumsum(self.segment)                # sequential sums (np.cumsum adds in order)
+        self.start = np.concatenate([[0.0], self.end[:-1]])
+        self.length = float(self.end[-1])
+
+    def window(self, s0: float, s1: float) -> np.ndarray:
+        """``_window``: from s0 to s1 (clipped to the line) every ROUTE_RESOLUTION_M, ends included."""
+        s0, s1 = max(s0, 0.0), min(s1, self.length)
+        n = max(int(np.ceil((s1 - s0) / ROUTE_RESOLUTION_M)) + 1, 2)
+        return self.at(np.linspace(s0, s1, n))
+
+    def at(self, s: np.ndarray) -> np.ndarray:
+        """GEOS's ``LengthIndexedLine.extractPoint`` at each of ``s``: a negative ``s`` counts from the end; the
+        first segment whose end lies beyond ``s``; ``p0 + (p1 - p0) * fraction``, the end points themselves at
+        fractions ≤ 0 and ≥ 1; beyond the line's ends, its end points."""
+        points, last = self.points, len(self.segment) - 1
+        s = np.where(s < 0.0, self.length + s, s)
+        i = np.minimum(np.searchsorted(self.end, s, side="right"), last)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = (s - self.start[i]) / self.segment[i]
+            out = self.delta[i] * frac[:, None] + points[i]
+        low, high = frac <= 0.0, frac >= 1.0
+        if low.any():
+            out[low] = points[i[low]]
+        if high.any():
+            out[high] = points[i[high] + 1]
+        out[s >= self.length] = points[-1]
+        out[s <= 0.0] = points[0]
+        return out
 
 
 class _UnionCache:

@@ -198,6 +198,24 @@ def _line_parts(geometry: shapely.Geometry) -> tuple[list[shapely.LineString], i
     return [], len(shapely.get_parts(geometry))
 
 
+def _line_parts_many(geometries: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``_line_parts`` of each geometry at once: the LineString parts in order, the owner of each (``owner``
+    of its geometry) and the number of non-line parts left out."""
+    parts, part_of = shapely.get_parts(geometries, return_index=True)
+    kind = shapely.get_type_id(parts)
+    if np.isin(kind, (shapely.GeometryType.MULTILINESTRING, shapely.GeometryType.GEOMETRYCOLLECTION)).any():
+        lines, owners, dropped = [], [], 0                # nested collections (GEOS gives none): one by one
+        for geometry, i in zip(geometries, owner.tolist()):
+            geometry_lines, geometry_dropped = _line_parts(geometry)
+            lines += geometry_lines
+            owners += [i] * len(geometry_lines)
+            dropped += geometry_dropped
+        return np.array(lines, dtype=object), np.array(owners, dtype=np.intp), dropped
+    non_empty = ~shapely.is_empty(parts)
+    line = (kind == shapely.GeometryType.LINESTRING) & non_empty
+    return parts[line], owner[part_of[line]], int(np.count_nonzero(~line & non_empty))
+
+
 def _oriented_rings(union: shapely.Geometry) -> list[shapely.LinearRing]:
     """Every exterior ring (clockwise) of the polygons of ``union``, then every interior ring (counter-clockwise)."""
     polygons = [p for p in shapely.get_parts(union) if p.geom_type == "Polygon" and not p.is_empty]
@@ -345,23 +363,18 @@ class LocationMap:
             geometries.append(clipped)
         owner, clipped = np.concatenate(owners), np.concatenate(geometries)
         order = np.argsort(owner, kind="stable")
-        owner, clipped = owner[order], clipped[order]
-        lines: list[list[shapely.LineString]] = [[] for _ in patches]
-        is_line = shapely.get_type_id(clipped) == shapely.GeometryType.LINESTRING
-        for i, geometry, line in zip(owner.tolist(), clipped, is_line.tolist()):
-            if line:
-                lines[i].append(geometry)
-            else:
-                parts, dropped = _line_parts(geometry)
-                lines[i] += parts
-                self._count_dropped("divider", dropped)
-        out = []
-        for patch, patch_lines in zip(patches, lines):
-            if not patch_lines:
-                out.append((np.zeros((0, 2)), []))
-                continue
-            local = patch.to_local(shapely.get_coordinates(patch_lines))       # one transform per patch
-            out.append((local, shapely.get_num_coordinates(patch_lines).tolist()))
+        lines, line_owner, dropped = _line_parts_many(clipped[order], owner[order])
+        self._count_dropped("divider", dropped)
+        coordinates = shapely.get_coordinates(lines)
+        counts = shapely.get_num_coordinates(lines)
+        ends = np.cumsum(np.bincount(line_owner, weights=counts, minlength=len(patches)).astype(np.intp)).tolist()
+        line_ends = np.cumsum(np.bincount(line_owner, minlength=len(patches))).tolist()
+        counts = counts.tolist()
+        out, start, line_start = [], 0, 0
+        for patch, end, line_end in zip(patches, ends, line_ends):
+            local = patch.to_local(coordinates[start:end]) if end > start else np.zeros((0, 2))  # one per patch
+            out.append((local, counts[line_start:line_end]))
+            start, line_start = end, line_end
         return out
 
     def _crossing_lines(self, patches: list[LocalPatch], polygons: np.ndarray) -> list[list[shapely.LineString]]:
@@ -584,7 +597,15 @@ class _BoundaryBlock:
                 local[start:end] = patch.to_local(coordinates[start:end])
             start = end
         lines = shapely.linestrings(local, indices=np.repeat(np.arange(len(chunk)), counts))
-        clipped = shapely.intersection(lines, _boxes(patches, -RING_MARGIN_M)[owner])
+        # A chunk strictly inside its shrunk box is its own intersection with it (a chunk of a ring is simple);
+        # the others are clipped.
+        ranges = np.array([(*p.x_range_m, *p.y_range_m) for p in patches], dtype=np.float64)[owner]
+        low, high = ranges[:, [0, 2]] + RING_MARGIN_M, ranges[:, [1, 3]] - RING_MARGIN_M
+        chunk_of_point = np.repeat(np.arange(len(chunk)), counts)
+        outside = ((local <= low[chunk_of_point]) | (local >= high[chunk_of_point])).any(axis=1)
+        cut = np.bincount(chunk_of_point, weights=outside, minlength=len(chunk)) > 0
+        clipped = lines.copy()
+        clipped[cut] = shapely.intersection(lines[cut], _boxes([patches[i] for i in owner[cut]], -RING_MARGIN_M))
         parts, part_of = shapely.get_parts(clipped, return_index=True)
         kind = shapely.get_type_id(parts)
         is_line = (kind == shapely.GeometryType.LINESTRING) & ~shapely.is_empty(parts)
@@ -597,18 +618,16 @@ class _BoundaryBlock:
                                                 | (np.diff(self.ring[chunk[part_of]]) != 0))])
         starts = np.flatnonzero(np.r_[True, np.diff(group) != 0])
         sizes = np.diff(np.r_[starts, len(parts)])
-        merged = np.array(parts, dtype=object)[starts]
+        merged = parts[starts]
         several = np.flatnonzero(sizes > 1)
         if len(several):
             members = np.isin(group, several)
             multi = shapely.multilinestrings(parts[members], indices=np.searchsorted(several, group[members]))
             merged[several] = shapely.line_merge(multi)
-        for g, geometry in enumerate(merged):
-            i = int(owner[part_of[starts[g]]])
-            if sizes[g] == 1:
-                out[i].append(geometry)
-            else:
-                out[i] += _line_parts(geometry)[0]
+        lines, line_of = shapely.get_parts(merged, return_index=True)
+        keep = (shapely.get_type_id(lines) == shapely.GeometryType.LINESTRING) & ~shapely.is_empty(lines)
+        for i, line in zip(owner[part_of[starts[line_of[keep]]]].tolist(), lines[keep]):
+            out[i].append(line)
         return out, dropped
 
 

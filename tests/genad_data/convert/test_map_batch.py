@@ -194,3 +194,22 @@ def test_global_polygons_are_global_polygon():
     patches = [LocalPatch((float(x), float(y)), float(a), (-35.0, 36.0), (-20.0, 20.0))
                for x, y, a in rng.uniform(-900.0, 900.0, (20, 3))]
     assert all(shapely.equals_identical(a, p.global_polygon()) for a, p in zip(global_polygons(patches), patches))
+
+
+def test_a_lane_strictly_inside_a_patch_is_clipped_as_by_any_area_that_holds_it(town):
+    """``RouteMap._clipped_lanes`` reuses one clipping of a lane for every patch that holds it strictly inside
+    (GEOS's overlay rebuilds such a polygon from its own edges only): the WKB must be that of clipping it to the
+    patch itself, rotated patches of every size included."""
+    route_map = town.route
+    rng = np.random.default_rng(5)
+    x0, y0, x1, y1 = shapely.total_bounds(route_map._lane_polygons)
+    patches = [LocalPatch((float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1))), float(rng.uniform(-np.pi, np.pi)),
+                          (-30.0, 90.0), (-60.0, 60.0)) for _ in range(40)]
+    areas = global_polygons(patches)
+    inside = 0
+    for j, (wkb, _, lanes) in enumerate(route_map._clipped_lanes(areas, patches)):
+        clipped = shapely.intersection(route_map._lane_polygons[lanes], areas[j])
+        local = shapely.simplify(shapely.transform(clipped, patches[j].to_local), 0.02, preserve_topology=True)
+        assert wkb == list(shapely.to_wkb(local))
+        inside += int(shapely.contains_properly(areas[j], route_map._lane_polygons[lanes]).sum())
+    assert inside > 100
