@@ -57,9 +57,9 @@ ROUTE_MAX_HEADING_RAD: Final[float] = np.pi / 3
 #: Lanes searched between two lanes of the logged path.
 _MAX_GAP_LANES = 4
 #: Unions kept per layer group (``_UnionCache``) and poses kept by the ``lane_at`` memo.
-_UNION_CACHE_SIZE = 64
+_UNION_CACHE_SIZE = 16
 _LANE_MEMO_SIZE = 1 << 16
-_CHAIN_MEMO_SIZE = 1024
+_CHAIN_MEMO_SIZE = 256
 
 
 @dataclass(frozen=True)
@@ -361,7 +361,8 @@ class RouteMap:
 
 class _Chain:
     """A route polyline (global, metres) and what the route asks of it: its length (``_length``), the arc position
-    of a point (the nearest point's, GEOS's ``line_locate_point``) and windows sampled along it (``_window``)."""
+    of a point (the nearest point's, GEOS's ``line_locate_point``) and windows sampled along it
+    (``_ArcLengths.window``)."""
 
     def __init__(self, points: np.ndarray):
         self.points = points
@@ -384,14 +385,6 @@ def _length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
-def _window(points: np.ndarray, s0: float, s1: float) -> np.ndarray:
-    """The polyline between arc lengths s0 and s1 (clipped to the line), sampled every ROUTE_RESOLUTION_M, ends
-    included."""
-    if len(points) < 2:
-        return np.zeros((0, 2))
-    return _ArcLengths(points).window(s0, s1)
-
-
 def interpolate_points(points: np.ndarray, s: np.ndarray) -> np.ndarray:
     """The points (M, 2) at arc lengths ``s`` (M,) along the polyline ``points`` (N ≥ 2, 2): the values of
     ``shapely.line_interpolate_point(LineString(points), s)``, computed at once for all ``s`` instead of walking the
@@ -412,7 +405,8 @@ class _ArcLengths:
         self.length = float(self.end[-1])
 
     def window(self, s0: float, s1: float) -> np.ndarray:
-        """``_window``: from s0 to s1 (clipped to the line) every ROUTE_RESOLUTION_M, ends included."""
+        """The polyline between arc lengths s0 and s1 (clipped to the line), sampled every ROUTE_RESOLUTION_M, ends
+        included."""
         s0, s1 = max(s0, 0.0), min(s1, self.length)
         n = max(int(np.ceil((s1 - s0) / ROUTE_RESOLUTION_M)) + 1, 2)
         return self.at(np.linspace(s0, s1, n))

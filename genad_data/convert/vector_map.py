@@ -59,7 +59,7 @@ from collections import Counter, OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 from itertools import accumulate
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import shapely
@@ -88,7 +88,7 @@ VAD_PATCH_SIZE_M = (VAD_MAP_PATCH_Y_M[1] - VAD_MAP_PATCH_Y_M[0], VAD_MAP_PATCH_X
 #: larger than a cell (the map patches' bounding boxes are at most 82 m).
 BOUNDARY_CELL_M = 100.0
 _BOUNDARY_CHUNK_SEGMENTS = 32
-_BOUNDARY_BLOCKS_KEPT = 64
+_BOUNDARY_BLOCKS_KEPT = 32
 
 _LINE_LAYERS = ("road_divider", "lane_divider")
 _CROSSING_LAYER = "ped_crossing"
