@@ -20,6 +20,7 @@ from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from operator import itemgetter
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from genad_data.classes import VISIBILITY_LEVELS
@@ -45,29 +46,50 @@ class AnnotationTable(Sequence):
         self._raw: dict[tuple[int, str], object] = {}     # values that the columns cannot hold, for record dicts
 
     # ------------------------------------------------------------------ building
-    def add(self, records: list[dict], positions: Sequence[int]) -> None:
-        """Append kind-checked records; ``positions``: their indexes in the file (for messages)."""
+    def add(self, records: list, positions: Sequence[int], getter: Callable = itemgetter) -> None:
+        """Append kind-checked records; ``positions``: their indexes in the file (for messages); ``getter``:
+        field name → a function that reads that field of a record (``itemgetter`` for dicts, ``attrgetter``
+        for the structs of ``record_structs``)."""
         base = len(self.tokens)
-        new = dict(zip(map(itemgetter("token"), records), range(base, base + len(records))))
+        new = dict(zip(map(getter("token"), records), range(base, base + len(records))))
         if not self.row_of.keys().isdisjoint(new):         # a token of an earlier block again
-            i = next(i for i, r in enumerate(records) if r["token"] in self.row_of)
-            raise DatasetError(f"{self.path}: record {records[i]['token']!r}: field 'token' is not unique (record "
+            token = getter("token")
+            i = next(i for i, r in enumerate(records) if token(r) in self.row_of)
+            raise DatasetError(f"{self.path}: record {token(records[i])!r}: field 'token' is not unique (record "
                                f"{positions[i]} repeats it)")
         self.row_of.update(new)
-        self.tokens.extend(map(itemgetter("token"), records))
+        self.tokens.extend(map(getter("token"), records))
         cols = self._cols
         for name in ("sample_token", "instance_token", "visibility_token"):
-            cols[name].extend(map(sys.intern, map(itemgetter(name), records)))
+            cols[name].extend(map(sys.intern, map(getter(name), records)))
         for name in ("prev", "next", "attribute_tokens", "num_lidar_pts", "num_radar_pts"):
-            cols[name].extend(map(itemgetter(name), records))
+            cols[name].extend(map(getter(name), records))
         for name, n, quaternion in _VECTORS:
-            values, ok = vector_column(records, name, n, quaternion)
+            values, ok = vector_column(list(map(getter(name), records)), n, quaternion)
             cols[name].append(values)
             for i in np.flatnonzero(~ok):
-                rec = records[i]
+                rec = _as_dict(records[i])
                 self._raw[(base + i, name)] = rec[name]
                 self._problem(base + i, quaternion_problem(self.path, rec, name) if quaternion
                               else vector_problem(self.path, rec, name, n))
+
+    @classmethod
+    def concat(cls, parts: list["AnnotationTable"]) -> "AnnotationTable":
+        """The tables built (``add``, not yet ``finish``) from consecutive parts of one file, as one table."""
+        out = cls(parts[0].path)
+        for part in parts:
+            base = len(out.tokens)
+            new = part.row_of if not base else {t: r + base for t, r in part.row_of.items()}
+            if not out.row_of.keys().isdisjoint(new):
+                token = next(t for t in part.tokens if t in out.row_of)
+                raise DatasetError(f"{out.path}: record {token!r}: field 'token' is not unique")
+            out.row_of.update(new)
+            out.tokens.extend(part.tokens)
+            out.problems.update({r + base: m for r, m in part.problems.items()})
+            out._raw.update({(r + base, f): v for (r, f), v in part._raw.items()})
+            for name, values in part._cols.items():
+                out._cols[name].extend(values)
+        return out
 
     def finish(self, sample_row: Mapping[str, int], instance_row: Mapping[str, int],
                attribute_row: Mapping[str, int], visibility_level: Mapping[str, str],
@@ -238,6 +260,10 @@ class AnnotationIndex(Mapping):
 
     def __len__(self) -> int:
         return len(self._table)
+
+
+def _as_dict(record) -> dict:
+    return record if isinstance(record, dict) else msgspec.structs.asdict(record)
 
 
 def _rows(tokens: list, row_of: dict[str, int], empty_is_none: bool = False) -> np.ndarray:

@@ -127,7 +127,7 @@ def _stacked(messages: list) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
         utime = np.array(times, dtype=np.int64)
         arrays = {}
         for name, n in _POSE_FIELDS.items():
-            values, ok = vector_column(messages, name, n)
+            values, ok = vector_column(list(map(itemgetter(name), messages)), n)
             if not ok.all():
                 return None
             arrays[name] = values

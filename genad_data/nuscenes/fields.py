@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from itertools import chain
-from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
@@ -64,10 +63,9 @@ def quaternion_value(path: Path, record: dict, field: str = "rotation") -> np.nd
     raise DatasetError(quaternion_problem(path, record, field))
 
 
-def vector_column(records: list[dict], field: str, n: int, quaternion: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """(values (N, n) float64, ok (N,) bool) of ``field`` over ``records``: checked in bulk (C-level maps) and
-    record by record only where the bulk check fails; rows that are not ok hold NaN."""
-    values = list(map(itemgetter(field), records)) if records else []
+def vector_column(values: list, n: int, quaternion: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(values (N, n) float64, ok (N,) bool) of one field's values (one per record): checked in bulk (C-level
+    maps) and value by value only where the bulk check fails; rows that are not ok hold NaN."""
     out = np.full((len(values), n), np.nan)
     ok = np.zeros(len(values), dtype=bool)
     if not values:

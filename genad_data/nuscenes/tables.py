@@ -15,115 +15,18 @@ from __future__ import annotations
 import multiprocessing
 import os
 from array import array
-from collections import deque
-from concurrent.futures import ProcessPoolExecutor
 from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from itertools import chain
-from operator import itemgetter
 from pathlib import Path
 
 import numpy as np
 
-from genad_data.nuscenes.annotations import AnnotationTable
 from genad_data.nuscenes.errors import DatasetError
-from genad_data.nuscenes.json_chunks import JSONFileError, iter_record_chunks
-from genad_data.nuscenes.schema import (
-    BOOL,
-    FIELD_KINDS,
-    FOREIGN_KEYS,
-    INT,
-    MATRIX,
-    SKIPPABLE_TABLES,
-    STR,
-    STRS,
-    TABLES,
-    TOKEN,
-    VALUE,
-)
+from genad_data.nuscenes.json_chunks import JSONFileError, NotSplittable, iter_record_chunks, record_ranges
+from genad_data.nuscenes.record_checks import check_records
+from genad_data.nuscenes.schema import FOREIGN_KEYS, SKIPPABLE_TABLES, TABLES
+from genad_data.nuscenes.table_scan import HASHED_REFS, Scan, ScanSpec, dangling, keyframes_of, named_in, scan
 from genad_data.worker_processes import die_with_parent
-
-
-_MISSING = object()
-#: kind → the Python types its values may have (bool is its own type: never an int here).
-_TYPES: dict[str, frozenset[type]] = {TOKEN: frozenset({str}), STR: frozenset({str}), INT: frozenset({int}),
-                                      BOOL: frozenset({bool}), STRS: frozenset({list}), MATRIX: frozenset({list})}
-_EXPECTED = {TOKEN: "a non-empty string", STR: "a string", INT: "an integer", BOOL: "true or false",
-             STRS: "a list of strings", MATRIX: "a 3x3 matrix of numbers (or [] for a sensor without one)"}
-
-
-def _kind_ok(kind: str, value: object) -> bool:
-    """Whether one value has its field's kind (the slow, per-record form of ``_bad_field``)."""
-    if value is _MISSING:
-        return False
-    if kind == VALUE:
-        return True
-    if type(value) not in _TYPES[kind]:
-        return False
-    if kind == TOKEN:
-        return value != ""
-    if kind == STRS:
-        return all(type(v) is str for v in value)
-    if kind == MATRIX:
-        return value == [] or (len(value) == 3 and all(
-            type(row) is list and len(row) == 3 and all(type(v) in (int, float) for v in row) for row in value))
-    return True
-
-
-def _bad_field(kind: str, records: list[dict], fld: str) -> bool:
-    """Whether any record lacks the field or has a value not of its kind; checked in bulk (C-level maps)."""
-    try:
-        if kind == VALUE:                       # present is enough here: the value is checked where it is read
-            deque(map(itemgetter(fld), records), maxlen=0)
-            return False
-        types = set(map(type, map(itemgetter(fld), records)))
-    except KeyError:
-        return True
-    if not types <= _TYPES[kind]:
-        return True
-    if kind == STRS:
-        return not set(map(type, chain.from_iterable(map(itemgetter(fld), records)))) <= {str}
-    if kind == MATRIX:
-        return not all(_kind_ok(MATRIX, v) for v in map(itemgetter(fld), records))
-    return False
-
-
-def _problem(path: Path, record: dict, fld: str, kind: str) -> str:
-    value = record.get(fld, _MISSING)
-    what = "is missing" if value is _MISSING else f"must be {_EXPECTED[kind]}, got {value!r}"
-    return f"{path}: record {record.get('token')!r}: field {fld!r} {what}"
-
-
-def _check_records(path: Path, table: str, records: list,
-                   offset: int = 0) -> tuple[dict[str, dict], list[tuple[dict, str]]]:
-    """(token → good record, [(bad record, its first problem)]) of a table against ``FIELD_KINDS``. A record
-    that is not an object, has no valid token or repeats a token is an error here (nothing could refer to it)."""
-    if not set(map(type, records)) <= {dict}:
-        i, rec = next((i, r) for i, r in enumerate(records) if type(r) is not dict)
-        raise DatasetError(f"{path}: record {offset + i} is not a JSON object (got {type(rec).__name__} "
-                          f"{rec!r:.60})")
-    index = {} if _bad_field(TOKEN, records, "token") else dict(zip(map(itemgetter("token"), records), records))
-    if len(index) != len(records) or "" in index:
-        seen: set[str] = set()
-        for i, rec in enumerate(records):
-            value = rec.get("token", _MISSING)
-            if not _kind_ok(TOKEN, value):
-                what = "is missing" if value is _MISSING else f"must be {_EXPECTED[TOKEN]}, got {value!r}"
-                raise DatasetError(f"{path}: record {offset + i}: field 'token' {what}")
-            if value in seen:
-                raise DatasetError(f"{path}: record {value!r}: field 'token' is not unique (record {offset + i} "
-                                  f"repeats it)")
-            seen.add(value)
-    bad_fields = [(f, k) for f, k in FIELD_KINDS[table].items() if f != "token" and _bad_field(k, records, f)]
-    bad = []
-    for rec in records if bad_fields else ():
-        problem = next((_problem(path, rec, f, k) for f, k in bad_fields if not _kind_ok(k, rec.get(f, _MISSING))),
-                       None)
-        if problem is not None:
-            bad.append((rec, problem))
-            del index[rec["token"]]
-    return index, bad
-
 
 #: Tables read a block at a time and kept compactly: the real trainval has ~2.6 M sample_data and ego_pose
 #: records (most of them sweeps, which no shard column reads) and ~1.2 M annotations.
@@ -177,12 +80,7 @@ class NuScenesTables:
             for name in LOAD_ORDER:
                 if name not in STREAMED_TABLES:
                     out._load_dict_table(name, strict)
-            if parallel and "fork" in multiprocessing.get_all_start_methods():
-                out._load_streamed_in_parallel(strict)
-            else:
-                out._load_annotations(strict)
-                out._load_sample_data(strict)
-                out._load_ego_poses(strict)
+            out._load_streamed(strict, parallel and "fork" in multiprocessing.get_all_start_methods())
         except JSONFileError as exc:
             raise DatasetError(str(exc)) from None
         out._link()
@@ -211,91 +109,86 @@ class NuScenesTables:
 
     def _load_dict_table(self, name: str, strict: bool) -> None:
         records = self._read_all(name)
-        index, bad = _check_records(self.path_of(name), name, records)
+        index, bad = check_records(self.path_of(name), name, records)
         self.records[name] = list(index.values()) if bad else records
         self.by_token[name] = index
         self.counts[name] = len(index)
         for rec, problem in bad:
             self._set_aside(name, rec, problem, strict)
 
-    def _load_sample_data(self, strict: bool) -> None:
-        """sample_data a block at a time: every record checked; kept: keyframes (or all with ``sweeps``)."""
-        name, path = "sample_data", self.path_of("sample_data")
+    # ------------------------------------------------------------------ the streamed tables
+    def _specs(self, strict: bool, needed: frozenset[str] | None = None) -> dict[str, ScanSpec]:
+        """What a pass over each streamed table keeps (``needed``: the ego poses to keep; None: all)."""
         calibs, sensors = self.by_token["calibrated_sensor"], self.by_token["sensor"]
         channel_of_calib = {t: sensors[c["sensor_token"]]["channel"] for t, c in calibs.items()
                             if c["sensor_token"] in sensors}
-        kept, bad, offset, hashes = [], [], 0, _TokenHashes()
-        for restart, block in self._blocks(name):
-            if restart:
-                kept, bad, offset, hashes = [], [], 0, _TokenHashes()
-            index, bad_block = _check_records(path, name, block, offset)
-            bad.extend(bad_block)
-            good, positions = _good(block, index, bad_block, offset)
-            hashes.add_tokens(good, positions)
-            if strict and good:
-                for fld, target in (("sample_token", "sample"), ("calibrated_sensor_token", "calibrated_sensor")):
-                    targets = self.by_token[target]
-                    missing = next((r for r in good if r[fld] not in targets), None)
-                    if missing is not None:
-                        raise DatasetError(_dangling(path, missing, fld, target, missing[fld]))
-                hashes.add_refs(good, positions, ("prev", "next", "ego_pose_token"))
-            if self.sweeps and self.channels is None:
-                kept.extend(good)
-            else:
-                kept.extend(r for r in good if (self.sweeps or r["is_key_frame"] is True)
-                            and (self.channels is None or channel_of_calib.get(r["calibrated_sensor_token"])
-                                 in self.channels))
-            offset += len(block)
-        self.counts[name] = len(hashes)
-        hashes.check_unique(self, name)
-        self.records[name] = kept
-        self.by_token[name] = {r["token"]: r for r in kept}
-        for rec, problem in bad:
-            self._set_aside(name, rec, problem, strict)
-        self._sample_data_hashes = hashes
+        exact = ((("sample_token", self.by_token["sample"], "sample"),
+                  ("calibrated_sensor_token", calibs, "calibrated_sensor")) if strict else ())
+        return {"sample_annotation": ScanSpec("sample_annotation", self.path_of("sample_annotation"),
+                                              annotations=True),
+                "sample_data": ScanSpec("sample_data", self.path_of("sample_data"), exact,
+                                        keyframes_of(channel_of_calib, self.channels, self.sweeps),
+                                        HASHED_REFS if strict else ()),
+                "ego_pose": ScanSpec("ego_pose", self.path_of("ego_pose"),
+                                     keep=None if needed is None else named_in(needed))}
 
-    def _load_ego_poses(self, strict: bool) -> None:
-        """ego_pose a block at a time: every record checked; kept: the poses the kept sample_data name."""
-        name, path = "ego_pose", self.path_of("ego_pose")
-        needed = None if self.sweeps else {r["ego_pose_token"] for r in self.records["sample_data"]}
-        kept, bad, offset, hashes = [], [], 0, _TokenHashes()
-        for restart, block in self._blocks(name):
-            if restart:
-                kept, bad, offset, hashes = [], [], 0, _TokenHashes()
-            index, bad_block = _check_records(path, name, block, offset)
-            bad.extend(bad_block)
-            good, positions = _good(block, index, bad_block, offset)
-            hashes.add_tokens(good, positions)
-            kept.extend(good if needed is None else (r for r in good if r["token"] in needed))
-            offset += len(block)
-        self.counts[name] = len(hashes)
-        hashes.check_unique(self, name)
-        self.records[name] = kept
-        self.by_token[name] = {r["token"]: r for r in kept}
-        for rec, problem in bad:
-            self._set_aside(name, rec, problem, strict)
-        if strict:     # the references of every sample_data record, sweeps included
-            sd = self._sample_data_hashes
-            for fld, target, targets in (("prev", "sample_data", sd), ("next", "sample_data", sd),
-                                         ("ego_pose_token", "ego_pose", hashes)):
-                position = sd.first_missing(fld, targets)
-                if position is not None:
-                    rec = self._record_at("sample_data", position)
-                    raise DatasetError(_dangling(self.path_of("sample_data"), rec, fld, target, rec[fld]))
-        del self._sample_data_hashes
+    def _load_streamed(self, strict: bool, parallel: bool) -> None:
+        """The annotations, sample_data and then ego_pose (the poses the kept sample_data name). ``parallel``:
+        byte ranges of the files are read by two forked processes; a range that fails is read again here,
+        whole, so that errors and their order are those of a sequential load."""
+        if not parallel:
+            self._apply_annotations(scan(self._specs(strict)["sample_annotation"]), strict)
+            sd = scan(self._specs(strict)["sample_data"])
+            self._apply_records("sample_data", sd, strict)
+            ego = scan(self._specs(strict, self._needed_poses())["ego_pose"])
+            self._apply_records("ego_pose", ego, strict)
+            self._check_hashed_refs(sd, ego, strict)
+            return
+        global _SCANNING
+        _SCANNING = (self, strict)
+        with multiprocessing.get_context("fork").Pool(2, initializer=die_with_parent,
+                                                      initargs=(os.getpid(),)) as pool:
+            _SCANNING = None
+            pending = {name: _submit(pool, self.path_of(name), name, parts)
+                       for name, parts in (("sample_data", 4), ("sample_annotation", 2))}
+            sd = self._joined(pending["sample_data"], "sample_data", strict)
+            ego_jobs = None
+            if isinstance(sd, Scan):
+                needed = frozenset(r["ego_pose_token"] for r in sd.kept) if not self.sweeps else None
+                ego_jobs = _submit(pool, self.path_of("ego_pose"), "ego_pose", 2, needed)
+            annotations = self._joined(pending["sample_annotation"], "sample_annotation", strict)
+            self._apply_annotations(_raised(annotations), strict)
+            self._apply_records("sample_data", _raised(sd), strict)
+            ego = self._joined(ego_jobs, "ego_pose", strict, self._needed_poses())
+            self._apply_records("ego_pose", _raised(ego), strict)
+        self._check_hashed_refs(sd, ego, strict)
 
-    def _load_annotations(self, strict: bool) -> None:
-        name, path = "sample_annotation", self.path_of("sample_annotation")
-        table, bad, offset = AnnotationTable(path), [], 0
-        for restart, block in self._blocks(name):
-            if restart:
-                table, bad, offset = AnnotationTable(path), [], 0
-            index, bad_block = _check_records(path, name, block, offset)
-            bad.extend(bad_block)
-            good, positions = _good(block, index, bad_block, offset)
-            table.add(good, positions)
-            offset += len(block)
-        for rec, problem in bad:
+    def _joined(self, jobs: list, name: str, strict: bool, needed: frozenset[str] | None = None) -> "Scan | Exception":
+        """The passes of ``jobs`` joined; if one failed, a pass over the whole file here (its error, exact)."""
+        try:
+            return Scan.join([job.get() for job in jobs])
+        except (DatasetError, JSONFileError, NotSplittable):
+            try:
+                return scan(self._specs(strict, needed)[name])
+            except (DatasetError, JSONFileError) as exc:
+                return exc
+
+    def _needed_poses(self) -> frozenset[str] | None:
+        return None if self.sweeps else frozenset(r["ego_pose_token"] for r in self.records["sample_data"])
+
+    def _apply_records(self, name: str, result: Scan, strict: bool) -> None:
+        """Keep a pass's records of sample_data or ego_pose; tokens unique; bad records set aside (or raised)."""
+        self.counts[name] = len(result.tokens)
+        self._check_unique(name, result.tokens)
+        self.records[name] = result.kept
+        self.by_token[name] = {r["token"]: r for r in result.kept}
+        for rec, problem in result.bad:
+            self._set_aside(name, rec, problem, strict)
+
+    def _apply_annotations(self, result: Scan, strict: bool) -> None:
+        name = "sample_annotation"
+        table = result.annotations
+        for rec, problem in result.bad:
             self._set_aside(name, rec, problem, strict)
 
         def missing(target: str, token: str) -> str:
@@ -314,42 +207,49 @@ class NuScenesTables:
         self.by_token[name] = table.index()
         self.counts[name] = len(table)
 
-    def _load_streamed_in_parallel(self, strict: bool) -> None:
-        """The annotations in a forked process, sample_data and ego_pose here; the annotations' error first
-        (the order of a sequential load)."""
-        global _FORKED
-        _FORKED = (self, strict)
-        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=die_with_parent,
-                                 initargs=(os.getpid(),)) as pool:
-            future = pool.submit(_load_annotations_forked)
-            _FORKED = None
-            try:
-                self._load_sample_data(strict)
-                self._load_ego_poses(strict)
-                here = None
-            except (DatasetError, JSONFileError) as exc:
-                here = exc
-            table, bad, problems = future.result()      # raises the annotations' error
-        if here is not None:
-            raise here
-        self.bad["sample_annotation"] = bad
-        for sample, messages in problems.items():
-            self.sample_problems[sample] = messages + self.sample_problems.get(sample, [])
-        self.annotations = table
-        self.records["sample_annotation"] = table
-        self.by_token["sample_annotation"] = table.index()
-        self.counts["sample_annotation"] = len(table)
+    def _check_unique(self, name: str, tokens: array) -> None:
+        """Raise the first repeated token of the table (hashes first; equal hashes looked at exactly)."""
+        hashes = np.frombuffer(tokens, dtype=np.int64) if len(tokens) else np.zeros(0, dtype=np.int64)
+        ordered = np.sort(hashes)
+        suspects = set(ordered[1:][ordered[1:] == ordered[:-1]].tolist())
+        if not suspects:
+            return
+        seen: dict[str, int] = {}
+        for position, rec in self._records_in_order(name):
+            token = rec.get("token") if type(rec) is dict else None
+            if type(token) is str and hash(token) in suspects:
+                if token in seen:
+                    raise DatasetError(f"{self.path_of(name)}: record {token!r}: field 'token' is not unique "
+                                       f"(record {position} repeats it)")
+                seen[token] = position
 
-    def _record_at(self, name: str, position: int) -> dict:
-        """The record at ``position`` of the table file (read again: only for error messages)."""
-        seen = 0
+    def _check_hashed_refs(self, sd: Scan, ego: Scan, strict: bool) -> None:
+        """Every sample_data record's ``prev``/``next`` and ``ego_pose_token`` name a record (strict load)."""
+        if not strict:
+            return
+        targets = {"prev": sd.tokens, "next": sd.tokens, "ego_pose_token": ego.tokens}
+        for fld in HASHED_REFS:
+            known = np.sort(np.frombuffer(targets[fld], dtype=np.int64)) if len(targets[fld]) else np.zeros(0, np.int64)
+            refs = np.frombuffer(sd.refs[fld], dtype=np.int64) if len(sd.refs.get(fld, ())) else np.zeros(0, np.int64)
+            at = np.minimum(np.searchsorted(known, refs), max(len(known) - 1, 0))
+            if not len(refs) or (len(known) and np.all(known[at] == refs)):
+                continue
+            target = "ego_pose" if fld == "ego_pose_token" else "sample_data"
+            known_set = set(known.tolist())
+            for _, rec in self._records_in_order("sample_data"):
+                value = rec[fld]
+                if (value or fld == "ego_pose_token") and hash(value) not in known_set:
+                    raise DatasetError(dangling(self.path_of("sample_data"), rec, fld, target, value))
+
+    def _records_in_order(self, name: str) -> Iterator[tuple[int, dict]]:
+        """(position, record) of every record of the table file, read again (only to name a bad record)."""
+        position = 0
         for restart, block in self._blocks(name):
             if restart:
-                seen = 0
-            if position < seen + len(block):
-                return block[position - seen]
-            seen += len(block)
-        raise IndexError(position)
+                position = 0
+            for rec in block:
+                yield position, rec
+                position += 1
 
     def _dangling_small_tables(self) -> list[str]:
         """Every reference to a missing record from the tables held as dicts (the streamed tables' references
@@ -365,7 +265,7 @@ class NuScenesTables:
                     if v == "" and fld in ("prev", "next"):
                         continue
                     if v not in index:
-                        problems.append(_dangling(self.path_of(table), rec, fld, target, v))
+                        problems.append(dangling(self.path_of(table), rec, fld, target, v))
         return problems
 
     # ------------------------------------------------------------------ access
@@ -438,78 +338,25 @@ class NuScenesTables:
         return self.get("log", scene["log_token"])["location"]
 
 
-_FORKED: "tuple[NuScenesTables, bool] | None" = None
+_SCANNING: "tuple[NuScenesTables, bool] | None" = None
 
 
-def _load_annotations_forked() -> tuple[AnnotationTable, dict[str, str], dict[str, list[str]]]:
-    """In the forked process: the annotation table, its set-aside records and the problems they charge."""
-    tables, strict = _FORKED
-    tables.sample_problems = {}
-    tables._load_annotations(strict)
-    return tables.annotations, tables.bad["sample_annotation"], tables.sample_problems
+def _submit(pool, path: Path, name: str, parts: int, needed: frozenset[str] | None = None) -> list:
+    """Passes over the byte ranges of a table, started in the pool."""
+    try:
+        ranges = record_ranges(path, parts)
+    except (NotSplittable, OSError):
+        ranges = [None]
+    return [pool.apply_async(_scan_task, (name, byte_range, needed)) for byte_range in ranges]
 
 
-def _dangling(path: Path, record: dict, fld: str, target: str, value: object) -> str:
-    return f"{path}: record {record['token']} field {fld!r} refers to missing {target} {value!r}"
+def _scan_task(name: str, byte_range: tuple[int, int] | None, needed: frozenset[str] | None) -> Scan:
+    """In a forked process: one pass over a range of the table (``_SCANNING`` was set before the fork)."""
+    tables, strict = _SCANNING
+    return scan(tables._specs(strict, needed)[name], byte_range)
 
 
-def _good(block: list, index: dict, bad: list, offset: int) -> tuple[list, Sequence[int]]:
-    """The good records of a block and their positions in the file."""
-    if not bad:
-        return block, range(offset, offset + len(block))
-    positions = [offset + i for i, r in enumerate(block) if index.get(r["token"]) is r]
-    return [block[p - offset] for p in positions], positions
-
-
-class _TokenHashes:
-    """64-bit hashes of a streamed table's tokens and of its references, to check uniqueness and references
-    without keeping millions of strings. A hash shared by two tokens is looked at again exactly (the file is
-    read again), so a collision never raises; a dangling reference whose hash collides with a token's (odds
-    ~N/2⁶⁴ per reference) would go unseen."""
-
-    def __init__(self) -> None:
-        self._tokens, self._positions = array("q"), array("q")
-        self._refs: dict[str, tuple[array, array]] = {}
-
-    def __len__(self) -> int:
-        return len(self._tokens)
-
-    def add_tokens(self, records: list[dict], positions: Sequence[int]) -> None:
-        self._tokens.extend(map(hash, map(itemgetter("token"), records)))
-        self._positions.extend(positions)
-
-    def add_refs(self, records: list[dict], positions: Sequence[int], fields: Sequence[str]) -> None:
-        for fld in fields:
-            hashes, where = self._refs.setdefault(fld, (array("q"), array("q")))
-            values = list(map(itemgetter(fld), records))
-            keep = [i for i, v in enumerate(values) if v] if fld in ("prev", "next") else range(len(values))
-            hashes.extend(hash(values[i]) for i in keep)
-            where.extend(positions[i] for i in keep)
-
-    def tokens(self) -> np.ndarray:
-        return np.frombuffer(self._tokens, dtype=np.int64) if len(self._tokens) else np.zeros(0, np.int64)
-
-    def first_missing(self, fld: str, targets: "_TokenHashes") -> int | None:
-        """File position of the first record whose ``fld`` names no token of ``targets``."""
-        if fld not in self._refs or not len(self._refs[fld][0]):
-            return None
-        hashes, where = (np.frombuffer(a, dtype=np.int64) for a in self._refs[fld])
-        missing = ~np.isin(hashes, targets.tokens())
-        return int(where[np.flatnonzero(missing)].min()) if missing.any() else None
-
-    def check_unique(self, tables: "NuScenesTables", name: str) -> None:
-        """Raise the first repeated token of the table (checked exactly where two hashes are equal)."""
-        hashes = self.tokens()
-        order = np.argsort(hashes, kind="stable")
-        repeated = np.flatnonzero(np.diff(hashes[order]) == 0)
-        if not repeated.size:
-            return
-        suspects = set(hashes[order][repeated].tolist())
-        positions = np.frombuffer(self._positions, dtype=np.int64)
-        seen: dict[str, int] = {}
-        for p in sorted(positions[np.isin(hashes, list(suspects))].tolist()):
-            token = tables._record_at(name, p)["token"]
-            if token in seen:
-                raise DatasetError(f"{tables.path_of(name)}: record {token!r}: field 'token' is not unique "
-                                   f"(record {p} repeats it)")
-            seen[token] = p
+def _raised(result: "Scan | Exception") -> Scan:
+    if isinstance(result, Exception):
+        raise result
+    return result

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from genad_data.nuscenes.json_chunks import JSONFileError, iter_record_chunks
+from genad_data.nuscenes.json_chunks import JSONFileError, NotSplittable, iter_range_chunks, iter_record_chunks, record_ranges
 
 
 def _read(path, chunk_bytes):
@@ -69,3 +69,25 @@ def test_empty_array_and_python_nan(tmp_path):
 def test_a_missing_file_names_it(tmp_path):
     with pytest.raises(JSONFileError, match="cannot read"):
         _read(tmp_path / "nope.json", 4)
+
+
+@pytest.mark.parametrize("parts", [1, 2, 5, 40])
+def test_ranges_read_one_by_one_join_to_the_whole_array(tmp_path, monkeypatch, parts):
+    monkeypatch.setattr("genad_data.nuscenes.json_chunks._SEARCH_BYTES", 256)
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(RECORDS, indent=1))
+    ranges = record_ranges(path, parts)
+    assert 1 <= len(ranges) <= parts and ranges[-1][1] == path.stat().st_size
+    assert all(a < b for (a, _), (b, _) in zip(ranges, ranges[1:]))
+    records = [r for byte_range in ranges for block in iter_range_chunks(path, byte_range, 100) for r in block]
+    assert records == RECORDS
+
+
+def test_a_range_that_starts_inside_a_string_does_not_parse(tmp_path, monkeypatch):
+    monkeypatch.setattr("genad_data.nuscenes.json_chunks._SEARCH_BYTES", 64)
+    records = [{"token": f"t{i}", "name": 'x}, {"token": 1' * 3} for i in range(50)]
+    path = tmp_path / "t.json"
+    path.write_text(json.dumps(records))
+    with pytest.raises(NotSplittable):
+        for byte_range in record_ranges(path, 7):
+            list(iter_range_chunks(path, byte_range, 64))

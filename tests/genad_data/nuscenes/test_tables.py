@@ -271,3 +271,37 @@ def test_a_parallel_load_raises_the_first_tables_error_and_sets_aside_the_same(t
     one = NuScenesTables.load(tmp_path, VERSION, check_references=False)
     two = NuScenesTables.load(tmp_path, VERSION, check_references=False, parallel=True)
     assert two.bad == one.bad and two.sample_problems == one.sample_problems and any(two.bad[table].values())
+
+
+def _small_ranges(monkeypatch) -> None:
+    """Blocks of a few records and byte ranges of ~1 kB: a tiny dataset is read in many pieces."""
+    monkeypatch.setattr("genad_data.nuscenes.json_chunks.CHUNK_BYTES", 400)
+    monkeypatch.setattr("genad_data.nuscenes.json_chunks._SEARCH_BYTES", 1000)
+
+
+def test_byte_ranges_read_in_parallel_load_what_one_pass_loads(tmp_path, monkeypatch):
+    ds, samples = _dataset(tmp_path)
+    _add_sweeps(ds, per_sample=6)
+    one = ds.load()
+    _small_ranges(monkeypatch)
+    from genad_data.nuscenes.json_chunks import record_ranges
+    assert len(record_ranges(tmp_path / VERSION / "sample_data.json", 4)) == 4
+    two = NuScenesTables.load(tmp_path, VERSION, parallel=True, sweeps=False)
+    lean = NuScenesTables.load(tmp_path, VERSION, sweeps=False)
+    for name in FIELD_KINDS:
+        assert list(two.records[name]) == list(lean.records[name]), name
+    assert two.counts == one.counts == lean.counts
+    assert list(one.records["sample_data"])[:1] and len(two.records["sample_data"]) < len(one.records["sample_data"])
+
+
+@pytest.mark.parametrize(("table", "index"), [("sample_data", -2), ("ego_pose", -3), ("sample_annotation", 2)])
+def test_an_error_in_a_later_range_is_the_error_of_a_sequential_load(tmp_path, monkeypatch, table, index):
+    ds, _ = _dataset(tmp_path)
+    _add_sweeps(ds, per_sample=6)
+    ds.t[table][index]["timestamp" if table != "sample_annotation" else "num_lidar_pts"] = "7"
+    with pytest.raises(DatasetError) as sequential:
+        ds.load()
+    _small_ranges(monkeypatch)
+    with pytest.raises(DatasetError) as parallel:
+        NuScenesTables.load(tmp_path, VERSION, parallel=True, sweeps=False)
+    assert str(parallel.value) == str(sequential.value) and f"{table}.json" in str(parallel.value)
