@@ -404,7 +404,17 @@ class LocationMap:
         rings, ring_union = _oriented_rings_many(unions)
         if not len(rings):
             return out
-        clipped = shapely.intersection(rings, clip_boxes[ring_union])
+        # GEOS gives a line strictly inside the box back as it is (one edge, its own direction and start), less
+        # repeated points: such rings (every crossing ring: the grown box holds the patch) are not clipped.
+        coordinates, point_of = shapely.get_coordinates(rings, return_index=True)
+        box_bounds = shapely.bounds(clip_boxes)[ring_union]
+        low, high = box_bounds[point_of, :2], box_bounds[point_of, 2:]
+        bad = ((coordinates <= low) | (coordinates >= high)).any(axis=1)
+        bad[1:] |= (coordinates[1:] == coordinates[:-1]).all(axis=1) & (point_of[1:] == point_of[:-1])
+        cut = np.bincount(point_of, weights=bad, minlength=len(rings)) > 0
+        clipped = shapely.linestrings(coordinates, indices=point_of)
+        if cut.any():
+            clipped[cut] = shapely.intersection(rings[cut], clip_boxes[ring_union[cut]])
         is_line = shapely.get_type_id(clipped) == shapely.GeometryType.LINESTRING
         for i, geometry, line in zip(owner[ring_union].tolist(), clipped, is_line.tolist()):
             if line:
