@@ -42,7 +42,7 @@ import numpy as np
 import shapely
 from shapely.errors import GEOSException
 
-from genad_data.convert.vector_map import LocalPatch, global_polygons, to_local_each
+from genad_data.convert.vector_map import LocalPatch, global_polygons, strictly_inside, to_local_each
 from genad_data.frames import ground_pose, wrap_angle
 from genad_data.nuscenes.arcline import discretize_lane
 from genad_data.nuscenes.map_expansion import MapExpansion
@@ -191,7 +191,7 @@ class RouteMap:
         if not len(lanes):
             return out
         clipped = np.empty(len(lanes), dtype=object)
-        inside = self._inside(lanes, owner, patches)
+        inside = strictly_inside(self._lane_bounds[lanes], owner, patches)
         clipped[inside] = self._lane_clipped_alone(lanes[inside])
         clipped[~inside] = shapely.intersection(self._lane_polygons[lanes[~inside]], areas[owner[~inside]])
         local = shapely.simplify(to_local_each(clipped, owner, patches), LANE_SIMPLIFY_M, preserve_topology=True)
@@ -203,19 +203,6 @@ class RouteMap:
         for j, (a, b) in enumerate(zip([0] + ends[:-1], ends)):
             out[j] = (wkb[a:b], connector[a:b], lanes[a:b])
         return out
-
-    def _inside(self, lanes: np.ndarray, owner: np.ndarray, patches: list[LocalPatch]) -> np.ndarray:
-        """Whether lane ``lanes[i]`` lies strictly inside patch ``owner[i]`` (its bounding box does, by 1 mm)."""
-        x0, y0, x1, y1 = self._lane_bounds[lanes].T
-        corners = np.stack([np.c_[x0, y0], np.c_[x1, y0], np.c_[x0, y1], np.c_[x1, y1]], axis=1)   # (n, 4, 2)
-        origin = np.array([patches[i].origin_xy for i in owner.tolist()]).reshape(-1, 2)
-        yaw = np.array([patches[i].yaw_rad for i in owner.tolist()])
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        dx, dy = corners[..., 0] - origin[:, None, 0], corners[..., 1] - origin[:, None, 1]
-        x, y = dx * c + dy * s, dy * c - dx * s
-        margin = 1e-3
-        return ((x > PDMS_PATCH_X_M[0] + margin) & (x < PDMS_PATCH_X_M[1] - margin)
-                & (y > PDMS_PATCH_Y_M[0] + margin) & (y < PDMS_PATCH_Y_M[1] - margin)).all(axis=1)
 
     def _lane_clipped_alone(self, lanes: np.ndarray) -> np.ndarray:
         """A lane polygon clipped to any area that holds it strictly inside (the lane, as GEOS's overlay rebuilds it:

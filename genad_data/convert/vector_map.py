@@ -89,6 +89,7 @@ VAD_PATCH_SIZE_M = (VAD_MAP_PATCH_Y_M[1] - VAD_MAP_PATCH_Y_M[0], VAD_MAP_PATCH_X
 BOUNDARY_CELL_M = 100.0
 _BOUNDARY_CHUNK_SEGMENTS = 32
 _BOUNDARY_BLOCKS_KEPT = 32
+_CROSSING_UNIONS_KEPT = 4096
 
 _LINE_LAYERS = ("road_divider", "lane_divider")
 _CROSSING_LAYER = "ped_crossing"
@@ -162,23 +163,62 @@ class _Layer:
 
     geometries: np.ndarray
     tree: shapely.STRtree
+    bounds: np.ndarray                   # (N, 4) of each geometry
+    alone: np.ndarray                    # (N,) ``clipped_alone`` of each geometry, None until needed
 
     @classmethod
     def of(cls, geometries: list[shapely.Geometry]) -> "_Layer":
         array = np.array(geometries, dtype=object)
-        return cls(array, shapely.STRtree(array))
+        return cls(array, shapely.STRtree(array), shapely.bounds(array).reshape(-1, 4),
+                   np.full(len(array), None, dtype=object))
 
-    def clipped(self, patch_polygons: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def clipped(self, patch_polygons: np.ndarray,
+                patches: Sequence[LocalPatch] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The non-empty intersections with each patch (``patch_polygons``: their rectangles in the global frame),
-        in the global frame: (patch index, clipped geometry) of each, by patch, then in map-file order."""
+        in the global frame: (patch index, geometry index, clipped geometry) of each, by patch, then in map-file
+        order. With ``patches``, a geometry strictly inside its patch is taken from ``clipped_alone``."""
         if not len(self.geometries):
-            return np.zeros(0, np.intp), np.empty(0, dtype=object)
+            return np.zeros(0, np.intp), np.zeros(0, np.intp), np.empty(0, dtype=object)
         pairs = self.tree.query(patch_polygons, predicate="intersects")
         order = np.lexsort((pairs[1], pairs[0]))
         patch, index = pairs[0][order], pairs[1][order]
-        clipped = shapely.intersection(self.geometries[index], patch_polygons[patch])
+        inside = (strictly_inside(self.bounds[index], patch, patches) if patches is not None
+                  else np.zeros(len(index), dtype=bool))
+        clipped = np.empty(len(index), dtype=object)
+        clipped[inside] = self.clipped_alone(index[inside])
+        clipped[~inside] = shapely.intersection(self.geometries[index[~inside]], patch_polygons[patch[~inside]])
         keep = ~shapely.is_empty(clipped)
-        return patch[keep], clipped[keep]
+        return patch[keep], index[keep], clipped[keep]
+
+    def clipped_alone(self, index: np.ndarray) -> np.ndarray:
+        """Geometries ``index`` clipped to any polygon that holds them strictly inside, built once: GEOS's overlay
+        then builds the result from the geometry's own edges only, so it does not depend on that polygon."""
+        missing = [i for i in set(np.asarray(index).tolist()) if self.alone[i] is None]
+        if missing:
+            x0, y0, x1, y1 = self.bounds[missing].T
+            self.alone[missing] = shapely.intersection(self.geometries[missing],
+                                                       shapely.box(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0))
+        return self.alone[index]
+
+
+def strictly_inside(bounds: np.ndarray, owner: np.ndarray, patches: Sequence[LocalPatch],
+                    margin_m: float = 1e-3) -> np.ndarray:
+    """Whether the bounding box ``bounds[i]`` (minx, miny, maxx, maxy, global) lies inside patch ``owner[i]``'s
+    rectangle by more than ``margin_m`` (then so does the geometry it bounds; a cheap, conservative test)."""
+    bounds = np.asarray(bounds, dtype=np.float64).reshape(-1, 4)
+    if not len(bounds):
+        return np.zeros(0, dtype=bool)
+    owner = np.asarray(owner).tolist()
+    x0, y0, x1, y1 = bounds.T
+    corners = np.stack([np.c_[x0, y0], np.c_[x1, y0], np.c_[x0, y1], np.c_[x1, y1]], axis=1)      # (n, 4, 2)
+    origin = np.array([patches[i].origin_xy for i in owner], dtype=np.float64)
+    yaw = np.array([patches[i].yaw_rad for i in owner], dtype=np.float64)
+    ranges = np.array([(*patches[i].x_range_m, *patches[i].y_range_m) for i in owner], dtype=np.float64)
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    dx, dy = corners[..., 0] - origin[:, None, 0], corners[..., 1] - origin[:, None, 1]
+    x, y = dx * c + dy * s, dy * c - dx * s
+    return ((x > ranges[:, :1] + margin_m) & (x < ranges[:, 1:2] - margin_m)
+            & (y > ranges[:, 2:3] + margin_m) & (y < ranges[:, 3:4] - margin_m)).all(axis=1)
 
 
 def _line_parts(geometry: shapely.Geometry) -> tuple[list[shapely.LineString], int]:
@@ -242,6 +282,7 @@ class LocationMap:
         self._crossings = _Layer.of(self._valid_polygons(map_expansion, _CROSSING_LAYER))
         self._boundary_sources = [_Layer.of(self._valid_polygons(map_expansion, name)) for name in _BOUNDARY_LAYERS]
         self._blocks: OrderedDict[tuple[int, int, int, int], _BoundaryBlock | None] = OrderedDict()
+        self._crossing_unions: dict[bytes, shapely.Geometry] = {}
         from genad_data.convert.route_map import RouteMap      # (it builds on LocalPatch, defined here)
         #: the drivable area, intersections, lanes and route of the simulation-based planning score
         self.route = RouteMap(map_expansion)
@@ -358,7 +399,7 @@ class LocationMap:
         lane divider parts (map-file order), clipped in the global frame."""
         owners, geometries = [], []
         for layer in self._dividers:
-            owner, clipped = layer.clipped(polygons)
+            owner, _, clipped = layer.clipped(polygons)
             owners.append(owner)
             geometries.append(clipped)
         owner, clipped = np.concatenate(owners), np.concatenate(geometries)
@@ -379,19 +420,39 @@ class LocationMap:
 
     def _crossing_lines(self, patches: list[LocalPatch], polygons: np.ndarray) -> list[list[shapely.LineString]]:
         """Per patch: the crossing polylines (local frame) of the union of the crossings clipped to it (the union
-        in the global frame)."""
-        owner, clipped = self._crossings.clipped(polygons)
+        in the global frame; where every crossing lies strictly inside the patch, a union of those crossings alone,
+        memoised by the set)."""
+        owner, index, clipped = self._crossings.clipped(polygons, patches)
         parts, part_of = shapely.get_parts(clipped, return_index=True)
         keep = (shapely.get_type_id(parts) == shapely.GeometryType.POLYGON) & ~shapely.is_empty(parts)
-        parts, part_owner = parts[keep], owner[part_of[keep]]
+        parts, part_of = parts[keep], part_of[keep]
+        part_owner = owner[part_of]
         if not len(parts):
             return [[] for _ in patches]
         first = np.flatnonzero(np.r_[True, np.diff(part_owner) != 0])
+        sizes = np.diff(np.r_[first, len(parts)])
         union_owner = part_owner[first]
-        rank = np.arange(len(parts)) - np.repeat(first, np.diff(np.r_[first, len(parts)]))
-        table = np.full((len(first), int(rank.max()) + 1), None, dtype=object)
-        table[np.repeat(np.arange(len(first)), np.diff(np.r_[first, len(parts)])), rank] = parts
-        unions = to_local_each(shapely.union_all(table, axis=1), union_owner, patches)
+        # the pieces of a patch whose crossings are all inside it are those crossings alone (``clipped_alone``)
+        alone = np.isin(owner, owner[~strictly_inside(self._crossings.bounds[index], owner, patches)],
+                        invert=True)[part_of]
+        unions = np.empty(len(first), dtype=object)
+        keys: list[bytes | None] = [None] * len(first)
+        for u, (a, n) in enumerate(zip(first.tolist(), sizes.tolist())):
+            if alone[a:a + n].all():
+                keys[u] = index[part_of[a:a + n]].tobytes()
+                unions[u] = self._crossing_unions.get(keys[u])
+        todo = np.array([u for u in range(len(first)) if unions[u] is None], dtype=np.intp)
+        if len(todo):
+            rank = np.arange(len(parts)) - np.repeat(first, sizes)
+            table = np.full((len(first), int(rank.max()) + 1), None, dtype=object)
+            table[np.repeat(np.arange(len(first)), sizes), rank] = parts
+            unions[todo] = shapely.union_all(table[todo], axis=1)
+            for u in todo.tolist():
+                if keys[u] is not None:
+                    if len(self._crossing_unions) >= _CROSSING_UNIONS_KEPT:
+                        self._crossing_unions.clear()
+                    self._crossing_unions[keys[u]] = unions[u]
+        unions = to_local_each(unions, union_owner, patches)
         boxes = _boxes([patches[i] for i in union_owner], +RING_MARGIN_M)
         return self._rings_to_lines(len(patches), unions, union_owner, boxes, "ped_crossing")
 
