@@ -48,7 +48,10 @@ Two deliberate differences in the order of operations, both the same in exact ar
   outside the shrunk box, so the polylines are the same; only the last bits of a vertex computed by GEOS (where
   a ring crosses the shrunk box, where two polygons' edges cross) can differ (≤ 3e-11 m on the 800 keyframes of
   a 20-scene val set), besides the start vertex of a closed ring and the order of the elements, which were
-  never promised. Dividers and crossings are clipped per patch as VAD does, bit for bit as before.
+  never promised. Dividers and crossings are clipped per patch as VAD does, bit for bit as before; a crossing
+  strictly inside a patch is clipped once for all patches (GEOS's overlay builds such a result from the
+  crossing's own edges only, so it is the same whichever patch holds it; ``_Layer.clipped_alone``), and a
+  crossing ring, always strictly inside the grown box, is the line GEOS would return for it.
 
 ``LocationMap.scene_map_columns`` (and ``RouteMap.scene_columns``) take all the keyframes of a scene at once:
 the same values as one ``map_columns`` per keyframe, with the map queried and clipped for all of them together.
