@@ -15,6 +15,7 @@ ends in a one-line error. Pool workers die with the parent (``PR_SET_PDEATHSIG``
 from __future__ import annotations
 
 import contextlib
+import gc
 import errno
 import hashlib
 import json
@@ -286,6 +287,7 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
     phases = {}
     tables = NuScenesTables.load(cfg.dataroot, cfg.version, check_references=not cfg.skip_bad, sweeps=False,
                                  channels=(LIDAR_CHANNEL, *CAMERA_CHANNELS), parallel=cfg.workers > 1)
+    gc.freeze()               # the tables live to the end: keep the collector (and its page writes) off them
     phases["tables"] = time.time() - t0
     splits = scene_splits(cfg.dataroot, cfg.version, cfg.splits_file)
     scenes = sorted(tables.records["scene"], key=lambda s: s["name"])

@@ -183,12 +183,18 @@ class AnnotationTable(Sequence):
         return (f"{self.path}: record {self.tokens[i]} field {fld!r} refers to missing {target} {value!r}")
 
     def __getstate__(self) -> dict:
+        """Sent between processes without the token index (rebuilt) and with the tokens as one string (millions
+        of small strings pickle slowly), unless a token holds the separator."""
         state = dict(self.__dict__)
-        del state["row_of"]                   # rebuilt from the tokens: cheaper than sending a dict of millions
+        del state["row_of"]
+        if not any("\0" in t for t in self.tokens):
+            state["tokens"] = "\0".join(self.tokens)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        if isinstance(self.tokens, str):
+            self.tokens = self.tokens.split("\0") if self.tokens else []
         self.row_of = dict(zip(self.tokens, range(len(self.tokens))))
 
     def _problem(self, row: int, message: str) -> None:

@@ -73,9 +73,10 @@ def vector_column(values: list, n: int, quaternion: bool = False) -> tuple[np.nd
     if (set(map(type, values)) == {list} and set(map(len, values)) == {n}
             and set(map(type, chain.from_iterable(values))) <= {int, float}):
         try:
-            out[:] = values
+            out = np.fromiter(chain.from_iterable(values), dtype=np.float64,
+                              count=n * len(values)).reshape(len(values), n)
         except OverflowError:              # an integer beyond float range: checked one by one below
-            pass
+            out = np.full((len(values), n), np.nan)
         else:
             ok = np.isfinite(out).all(axis=1)
             if quaternion:

@@ -12,6 +12,7 @@ skipped and counted rather than converted without it.
 """
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 from array import array
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from genad_data.nuscenes.annotations import AnnotationTable
 from genad_data.nuscenes.errors import DatasetError
 from genad_data.nuscenes.json_chunks import JSONFileError, NotSplittable, iter_record_chunks, record_ranges
 from genad_data.nuscenes.record_checks import check_records
@@ -56,6 +58,7 @@ class NuScenesTables:
     sample_problems: dict[str, list[str]] = field(default_factory=dict)
     #: values that readers derive from records once and reuse (e.g. checked calibrations), by their own keys.
     memo: dict = field(default_factory=dict)
+    _sorted_hashes: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def load(cls, dataroot: Path | str, version: str, check_references: bool = True, sweeps: bool = True,
@@ -76,6 +79,8 @@ class NuScenesTables:
                 raise DatasetError(f"{path}: table {name!r} is missing")
             out.bad[name] = {}
         strict = check_references
+        collecting = gc.isenabled()
+        gc.disable()              # millions of new containers and no cycles: the collector would only rescan them
         try:
             for name in LOAD_ORDER:
                 if name not in STREAMED_TABLES:
@@ -83,6 +88,9 @@ class NuScenesTables:
             out._load_streamed(strict, parallel and "fork" in multiprocessing.get_all_start_methods())
         except JSONFileError as exc:
             raise DatasetError(str(exc)) from None
+        finally:
+            if collecting:
+                gc.enable()
         out._link()
         if strict:
             problems = out._dangling_small_tables()
@@ -149,15 +157,20 @@ class NuScenesTables:
         with multiprocessing.get_context("fork").Pool(2, initializer=die_with_parent,
                                                       initargs=(os.getpid(),)) as pool:
             _SCANNING = None
-            pending = {name: _submit(pool, self.path_of(name), name, parts)
-                       for name, parts in (("sample_data", 4), ("sample_annotation", 2))}
-            sd = self._joined(pending["sample_data"], "sample_data", strict)
+            annotations = pool.apply_async(_annotation_task)        # the whole table, in one process
+            sd = self._joined(_submit(pool, self.path_of("sample_data"), "sample_data", 4), "sample_data", strict)
             ego_jobs = None
             if isinstance(sd, Scan):
                 needed = frozenset(r["ego_pose_token"] for r in sd.kept) if not self.sweeps else None
                 ego_jobs = _submit(pool, self.path_of("ego_pose"), "ego_pose", 2, needed)
-            annotations = self._joined(pending["sample_annotation"], "sample_annotation", strict)
-            self._apply_annotations(_raised(annotations), strict)
+            try:
+                table, bad, problems = annotations.get()
+            except (DatasetError, JSONFileError):        # read again here: the error of a sequential load
+                self._apply_annotations(scan(self._specs(strict)["sample_annotation"]), strict)
+            else:
+                self._install_annotations(table)
+                self.bad["sample_annotation"] = bad
+                self.sample_problems.update(problems)
             self._apply_records("sample_data", _raised(sd), strict)
             ego = self._joined(ego_jobs, "ego_pose", strict, self._needed_poses())
             self._apply_records("ego_pose", _raised(ego), strict)
@@ -202,15 +215,19 @@ class NuScenesTables:
             problem = table.first_dangling(set(visibility))
             if problem is not None:
                 raise DatasetError(problem)
+        self._install_annotations(table)
+
+    def _install_annotations(self, table: AnnotationTable) -> None:
         self.annotations = table
-        self.records[name] = table
-        self.by_token[name] = table.index()
-        self.counts[name] = len(table)
+        self.records["sample_annotation"] = table
+        self.by_token["sample_annotation"] = table.index()
+        self.counts["sample_annotation"] = len(table)
 
     def _check_unique(self, name: str, tokens: array) -> None:
-        """Raise the first repeated token of the table (hashes first; equal hashes looked at exactly)."""
-        hashes = np.frombuffer(tokens, dtype=np.int64) if len(tokens) else np.zeros(0, dtype=np.int64)
-        ordered = np.sort(hashes)
+        """Raise the first repeated token of the table (hashes first; equal hashes looked at exactly). Keeps the
+        sorted hashes for the reference check."""
+        ordered = np.sort(_int64(tokens))
+        self._sorted_hashes[name] = ordered
         suspects = set(ordered[1:][ordered[1:] == ordered[:-1]].tolist())
         if not suspects:
             return
@@ -225,17 +242,18 @@ class NuScenesTables:
 
     def _check_hashed_refs(self, sd: Scan, ego: Scan, strict: bool) -> None:
         """Every sample_data record's ``prev``/``next`` and ``ego_pose_token`` name a record (strict load)."""
+        known = self._sorted_hashes
+        self._sorted_hashes = {}
         if not strict:
             return
-        targets = {"prev": sd.tokens, "next": sd.tokens, "ego_pose_token": ego.tokens}
         for fld in HASHED_REFS:
-            known = np.sort(np.frombuffer(targets[fld], dtype=np.int64)) if len(targets[fld]) else np.zeros(0, np.int64)
-            refs = np.frombuffer(sd.refs[fld], dtype=np.int64) if len(sd.refs.get(fld, ())) else np.zeros(0, np.int64)
-            at = np.minimum(np.searchsorted(known, refs), max(len(known) - 1, 0))
-            if not len(refs) or (len(known) and np.all(known[at] == refs)):
-                continue
             target = "ego_pose" if fld == "ego_pose_token" else "sample_data"
-            known_set = set(known.tolist())
+            refs = np.sort(_int64(sd.refs.get(fld, array("q"))))     # sorted: the search walks the targets once
+            targets = known[target]
+            if not len(refs) or (len(targets) and np.array_equal(
+                    targets[np.minimum(np.searchsorted(targets, refs), len(targets) - 1)], refs)):
+                continue
+            known_set = set(targets.tolist())
             for _, rec in self._records_in_order("sample_data"):
                 value = rec[fld]
                 if (value or fld == "ego_pose_token") and hash(value) not in known_set:
@@ -354,6 +372,18 @@ def _scan_task(name: str, byte_range: tuple[int, int] | None, needed: frozenset[
     """In a forked process: one pass over a range of the table (``_SCANNING`` was set before the fork)."""
     tables, strict = _SCANNING
     return scan(tables._specs(strict, needed)[name], byte_range)
+
+
+def _annotation_task() -> tuple[AnnotationTable, dict[str, str], dict[str, list[str]]]:
+    """In a forked process: the annotation table loaded whole, its set-aside records and what they charge."""
+    tables, strict = _SCANNING
+    tables.sample_problems = {}
+    tables._apply_annotations(scan(tables._specs(strict)["sample_annotation"]), strict)
+    return tables.annotations, tables.bad["sample_annotation"], tables.sample_problems
+
+
+def _int64(hashes: array) -> np.ndarray:
+    return np.frombuffer(hashes, dtype=np.int64) if len(hashes) else np.zeros(0, dtype=np.int64)
 
 
 def _raised(result: "Scan | Exception") -> Scan:

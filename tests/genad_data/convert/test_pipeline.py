@@ -442,10 +442,11 @@ def test_workers_die_with_a_killed_parent(dataroot, tmp_path):
     out = tmp_path / "killed"
     proc = _start_slow(dataroot, out, "--workers", "2", pause=60.0)      # a worker would finish its scene in 60 s
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline and len(_children(proc.pid)) < 2:
+        deadline = time.time() + 60        # the conversion's pool (the manifest is written before it starts;
+        workers: list[int] = []            # the tables may load in a pool of their own before that)
+        while time.time() < deadline and not ((out / "manifest.json").exists() and len(workers) >= 2):
+            workers = _children(proc.pid)
             time.sleep(0.02)
-        workers = _children(proc.pid)
         assert len(workers) >= 2
     finally:
         proc.kill()
