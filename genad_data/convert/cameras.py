@@ -88,33 +88,42 @@ def camera_columns(tables: NuScenesTables, sample: dict, ego2global: np.ndarray,
         "cam_timestamp_us")}
     for channel in CAMERA_CHANNELS:
         sd = keyframe_sample_data(tables, sample, channel)
-        cam2ego, intrinsic = _calibration(tables, sd["calibrated_sensor_token"])
+        cam2ego, intrinsic, ego2pixels = _calibration(tables, sd["calibrated_sensor_token"])
         cam_ego2global = record_transform(tables, "ego_pose", tables.get("ego_pose", sd["ego_pose_token"]))
         width, height = _image_size(tables, sd)
+        unscaled = intrinsic
         if read_images:
             jpeg, width, height, intrinsic = _image(tables, sd, (width, height), intrinsic, image_scale,
                                                     verify_images)
         else:
             jpeg = b""
-            new_size = scaled_size((width, height), image_scale)
-            width, height, intrinsic = *new_size, scaled_intrinsic(intrinsic, (width, height), new_size)
+            if image_scale != 1.0:
+                new_size = scaled_size((width, height), image_scale)
+                width, height, intrinsic = *new_size, scaled_intrinsic(intrinsic, (width, height), new_size)
         columns["cam_channel"].append(channel)
         columns["cam_jpeg"].append(jpeg)
         columns["cam_width"].append(width)
         columns["cam_height"].append(height)
         columns["cam_intrinsic"].append(intrinsic.ravel().tolist())
         columns["cam2ego"].append(cam2ego.ravel().tolist())
-        columns["ego2img"].append(ego2img(intrinsic, cam2ego, cam_ego2global, ego2global).ravel().tolist())
+        if intrinsic is not unscaled:      # (re-encoded images: K scaled)
+            ego2pixels = _k4(intrinsic) @ _rigid_inverse(cam2ego)
+        columns["ego2img"].append((ego2pixels @ _rigid_inverse(cam_ego2global) @ ego2global).ravel().tolist())
         columns["cam_timestamp_us"].append(int(sd["timestamp"]))
     return columns
 
 
 def ego2img(intrinsic: np.ndarray, cam2ego: np.ndarray, cam_ego2global: np.ndarray,
             keyframe_ego2global: np.ndarray) -> np.ndarray:
-    """4x4 keyframe ego → image: K4 · (cam2ego)⁻¹ · (cam_ego2global)⁻¹ · keyframe_ego2global."""
+    """4x4 keyframe ego → image: K4 · (cam2ego)⁻¹ · (cam_ego2global)⁻¹ · keyframe_ego2global (multiplied in that
+    order, left to right, as ``camera_columns`` does)."""
+    return _k4(intrinsic) @ _rigid_inverse(cam2ego) @ _rigid_inverse(cam_ego2global) @ keyframe_ego2global
+
+
+def _k4(intrinsic: np.ndarray) -> np.ndarray:
     k4 = np.eye(4)
     k4[:3, :3] = intrinsic
-    return k4 @ _rigid_inverse(cam2ego) @ _rigid_inverse(cam_ego2global) @ keyframe_ego2global
+    return k4
 
 
 def _rigid_inverse(m: np.ndarray) -> np.ndarray:
@@ -125,12 +134,14 @@ def _rigid_inverse(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def _calibration(tables: NuScenesTables, token: str) -> tuple[np.ndarray, np.ndarray]:
-    """(cam2ego 4x4, K 3x3) of a calibrated_sensor record, checked once per record (``tables.memo``)."""
+def _calibration(tables: NuScenesTables, token: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cam2ego 4x4, K 3x3, K4 · (cam2ego)⁻¹ 4x4) of a calibrated_sensor record, checked once per record
+    (``tables.memo``)."""
     memo = tables.memo.setdefault("camera_calibration", {})
     if token not in memo:
         calib = tables.get("calibrated_sensor", token)
-        memo[token] = (record_transform(tables, "calibrated_sensor", calib), _intrinsic(tables, calib))
+        cam2ego, intrinsic = record_transform(tables, "calibrated_sensor", calib), _intrinsic(tables, calib)
+        memo[token] = (cam2ego, intrinsic, _k4(intrinsic) @ _rigid_inverse(cam2ego))
     return memo[token]
 
 
