@@ -58,6 +58,7 @@ def main() -> None:
         p = summary.phases
         print(f"phases      tables {p['tables']:6.1f} s   index {p['index']:5.1f} s   shards {p['shards']:6.1f} s   "
               f"(CPU: rows {p.get('scenes_cpu', 0.0):6.1f} s, writing {p.get('writing_cpu', 0.0):5.1f} s)")
+        print(f"memory      main after the tables {p.get('tables_peak_rss_mib') or 0:7.0f} MiB")
         print(f"wall time   {seconds:8.1f} s   {summary.rows / seconds:8.1f} keyframes/s   ({args.workers} workers,"
               f" images {'on' if args.images else 'off'})")
         print(f"peak RSS    main {rss_main:7.0f} MiB   largest child {rss_child:7.0f} MiB   "

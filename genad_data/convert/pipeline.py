@@ -126,8 +126,9 @@ class ConvertSummary:
     seconds: float = 0.0
     replaced: bool = False
     #: wall seconds of the phases in this process ("tables": loading and checking the tables, "index":
-    #: scenes, splits and shard plan, "shards": converting and writing) and CPU seconds summed over the
-    #: processes that converted ("scenes_cpu": building the rows, "writing_cpu": Arrow tables, Parquet, checksums)
+    #: scenes, splits and shard plan, "shards": converting and writing), CPU seconds summed over the
+    #: processes that converted ("scenes_cpu": building the rows, "writing_cpu": Arrow tables, Parquet,
+    #: checksums) and this process's peak memory once the tables are loaded ("tables_peak_rss_mib")
     phases: dict = field(default_factory=dict)
 
 
@@ -289,6 +290,7 @@ def convert(cfg: ConvertConfig, progress: bool = True) -> ConvertSummary:
                                  channels=(LIDAR_CHANNEL, *CAMERA_CHANNELS), parallel=cfg.workers > 1)
     gc.freeze()               # the tables live to the end: keep the collector (and its page writes) off them
     phases["tables"] = time.time() - t0
+    phases["tables_peak_rss_mib"] = _peak_rss_mib()
     splits = scene_splits(cfg.dataroot, cfg.version, cfg.splits_file)
     scenes = sorted(tables.records["scene"], key=lambda s: s["name"])
     unknown = [s["name"] for s in scenes if s["name"] not in splits]
@@ -488,6 +490,15 @@ def _new_manifest(cfg: ConvertConfig, tables: NuScenesTables, planned: int) -> d
                        "tables": dict(tables.counts)},
             "settings": cfg.settings(), "shards": [],
             "skipped": {"not_in_split": [], "scenes": [], "samples": [], "counts": {}}}
+
+
+def _peak_rss_mib() -> float | None:
+    """This process's peak resident set so far (MiB; None where the system does not say)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _add_cpu(phases: dict, result: dict) -> dict:
