@@ -163,6 +163,30 @@ def _cpu_s() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
+def _own_cpu_s() -> float:
+    """User + system CPU seconds of this process alone."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    return own.ru_utime + own.ru_stime
+
+
+def _describe(loaded: dict, args) -> None:
+    """Print the ground truth's loading time and map density; with ``--map-density``, make its map dense."""
+    gt = loaded["gt"]
+    print(f"ground truth     {loaded['s']:8.1f} s   ({len(gt)} samples of split {args.split!r} from the shards, "
+          f"{loaded['cpu']:.1f} CPU-s{'; while the workers read' if args.predictions and not args.map_density else ''})")
+    counts = np.array([len(g.map_lidar_class) for g in gt.values()])
+    if args.map_density:
+        t0 = time.perf_counter()
+        gt = loaded["gt"] = {t: densify_map(g, args.map_density) for t, g in gt.items()}
+        before, counts = counts, np.array([len(g.map_lidar_class) for g in gt.values()])
+        print(f"map density      {time.perf_counter() - t0:8.1f} s   ({before.mean():.1f} → {counts.mean():.1f} GT "
+              f"elements per sample on VAD's patch; not counted in the total)")
+    per_class = np.bincount(np.concatenate([np.asarray(g.map_lidar_class, int) for g in gt.values()]), minlength=3)
+    vertices = np.mean([len(p) for g in gt.values() for p in g.map_lidar_points])
+    shares = ", ".join(f"{n / len(gt):.1f} {c}" for c, n in zip(MAP_CLASSES, per_class))
+    print(f"GT map           {counts.mean():.1f} elements per sample ({shares}), {vertices:.1f} vertices each")
+
+
 def _peak_rss_gib() -> tuple[float, float]:
     """Peak resident set size (GiB) of this process and of its largest (waited-for) child process."""
     return (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
@@ -187,26 +211,29 @@ def main() -> None:
 
     from genad_data.shards.reader import Shards
 
+    # As genad-eval score does (score_file): with a given file and the stored map, the ground truth is loaded in
+    # this process while the workers read the predictions; otherwise first (it is needed to write them).
+    overlap = args.predictions is not None and not args.map_density
     t0 = time.perf_counter()
-    known = set(Shards.open(args.gt).read(columns=["sample_token"]).column("sample_token").to_pylist())
-    gt = load_ground_truth(args.gt, args.split)
-    gt_s = time.perf_counter() - t0
-    print(f"ground truth     {gt_s:8.1f} s   ({len(gt)} samples of split {args.split!r} from the shards)")
-    counts = np.array([len(g.map_lidar_class) for g in gt.values()])
-    if args.map_density:
-        t0 = time.perf_counter()
-        gt = {t: densify_map(g, args.map_density) for t, g in gt.items()}
-        before, counts = counts, np.array([len(g.map_lidar_class) for g in gt.values()])
-        print(f"map density      {time.perf_counter() - t0:8.1f} s   ({before.mean():.1f} → {counts.mean():.1f} GT "
-              f"elements per sample on VAD's patch; not counted in the total)")
-    per_class = np.bincount(np.concatenate([np.asarray(g.map_lidar_class, int) for g in gt.values()]), minlength=3)
-    vertices = np.mean([len(p) for g in gt.values() for p in g.map_lidar_points])
-    shares = ", ".join(f"{n / len(gt):.1f} {c}" for c, n in zip(MAP_CLASSES, per_class))
-    print(f"GT map           {counts.mean():.1f} elements per sample ({shares}), {vertices:.1f} vertices each")
-    predicted = dict(list(gt.items())[:args.samples]) if args.samples else gt
+    shards = Shards.open(args.gt)
+    known = set(shards.read(columns=["sample_token"]).column("sample_token").to_pylist())
+    evaluated = set(shards.read(columns=["sample_token"], split=args.split).column("sample_token").to_pylist())
+    tokens_s = time.perf_counter() - t0
+    loaded: dict = {}
+
+    def ground_truth() -> None:
+        t, c = time.perf_counter(), _own_cpu_s()
+        loaded["gt"] = load_ground_truth(args.gt, args.split)
+        loaded["s"], loaded["cpu"] = time.perf_counter() - t, _own_cpu_s() - c
+
+    if not overlap:
+        ground_truth()
+        _describe(loaded, args)
     with tempfile.TemporaryDirectory() as tmp:
         path = args.predictions or args.keep or Path(tmp) / "predictions.json"
         if args.predictions is None:
+            gt = loaded["gt"]
+            predicted = dict(list(gt.items())[:args.samples]) if args.samples else gt
             print(f"writing predictions for {len(predicted)} samples ({args.agents} agents × 6 modes, "
                   f"{args.map_elements} map elements, {'full precision' if args.decimals is None else f'{args.decimals} decimals'}) ...")
             t0 = time.perf_counter()
@@ -215,13 +242,18 @@ def main() -> None:
         print(f"predictions.json: {path.stat().st_size / 1e9:.2f} GB")
         rss_before = _peak_rss_gib()[0]
         t0, cpu0 = time.perf_counter(), _cpu_s()
-        predictions, info = load_predictions(path, known, set(gt), allow_partial=args.samples is not None,
-                                             workers=args.workers)
+        predictions, info = load_predictions(path, known, evaluated, allow_partial=args.samples is not None,
+                                             workers=args.workers, meanwhile=ground_truth if overlap else None)
         load_s, load_cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+    if overlap:
+        _describe(loaded, args)
+    gt = loaded["gt"]
+    gt_s = tokens_s + (0.0 if overlap else loaded["s"])
     rss_load = _peak_rss_gib()
-    print(f"load+validate    {load_s:8.1f} s   ({len(predictions.results)} samples, {load_cpu:.1f} CPU-s, "
-          f"{os.cpu_count()} CPUs, {args.workers} workers; peak RSS {rss_load[0]:.2f} GiB main (before loading "
-          f"{rss_before:.2f}), {rss_load[1]:.2f} GiB largest worker; load average {os.getloadavg()[0]:.1f})")
+    print(f"load+validate    {load_s:8.1f} s   ({len(predictions.results)} samples, {load_cpu:.1f} CPU-s"
+          f"{' with the ground truth' if overlap else ''}, {os.cpu_count()} CPUs, {args.workers} workers; peak RSS "
+          f"{rss_load[0]:.2f} GiB main (before loading {rss_before:.2f}), {rss_load[1]:.2f} GiB largest worker; "
+          f"load average {os.getloadavg()[0]:.1f})")
     t0, cpu0 = time.perf_counter(), _cpu_s()
     report = score(predictions, gt, list(PROTOCOLS), info, workers=args.workers)
     scoring, scoring_cpu = time.perf_counter() - t0, _cpu_s() - cpu0
@@ -234,8 +266,11 @@ def main() -> None:
         args.json.write_text(json.dumps(report, default=lambda x: x.tolist() if hasattr(x, "tolist") else str(x),
                                         sort_keys=True))
     rss_end = _peak_rss_gib()
-    print(f"ground truth {gt_s:.1f} s + load+validate {load_s:.1f} s + scoring {scoring:.1f} s ({scoring_cpu:.1f} "
-          f"CPU-s) = total {gt_s + load_s + scoring:.1f} s (sections with the same settings are computed once); "
+    first = "shard tokens" if overlap else "tokens + ground truth"
+    print(f"{first} {gt_s:.1f} s + load+validate {load_s:.1f} s + scoring {scoring:.1f} s ({scoring_cpu:.1f} "
+          f"CPU-s) = total {gt_s + load_s + scoring:.1f} s, "
+          f"{load_cpu + scoring_cpu + (0.0 if overlap else loaded['cpu']):.1f} CPU-s after the tokens "
+          f"(sections with the same settings are computed once); "
           f"peak RSS {rss_end[0]:.2f} GiB main, {rss_end[1]:.2f} GiB largest worker; load average "
           f"{os.getloadavg()[0]:.1f} (other work on the machine slows every number)")
 

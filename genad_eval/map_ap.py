@@ -58,7 +58,6 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-import os
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -69,7 +68,7 @@ from genad_data.classes import MAP_CLASSES
 from genad_data.frames import lidar_ground2ego_ground
 from genad_data.polylines import resample_polylines
 from genad_eval.ground_truth import SampleGT
-from genad_eval.prediction_reader import die_with_parent
+from genad_eval.prediction_reader import worker_pool
 from genad_eval.predictions import MapPredictions
 
 #: Every how many resampled points the Chamfer lower bound takes one.
@@ -618,7 +617,7 @@ _FORKED: tuple | None = None
 
 def _score_forked(span: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray, int]]:
     pairs, frame, settings = _FORKED
-    return _score_samples(pairs[span[0]:span[1]], frame, settings)
+    return score_batch(pairs, frame, settings, span)
 
 
 def evaluate_map_detailed(pairs: Sequence[tuple[SampleGT, MapPredictions | None]], frame: str,
@@ -630,17 +629,35 @@ def evaluate_map_detailed(pairs: Sequence[tuple[SampleGT, MapPredictions | None]
     """
     global _FORKED
     pairs = list(pairs)
-    spans = [(s, min(s + _SAMPLE_BATCH, len(pairs))) for s in range(0, len(pairs), _SAMPLE_BATCH)]
+    spans = batch_spans(len(pairs))
     if workers > 1 and len(spans) > 1 and "fork" in multiprocessing.get_all_start_methods():
         _FORKED = (pairs, frame, settings)
         try:
-            with multiprocessing.get_context("fork").Pool(min(workers, len(spans)), initializer=die_with_parent,
-                                                          initargs=(os.getpid(),)) as pool:
+            with worker_pool(min(workers, len(spans))) as pool:
                 results = pool.map(_score_forked, spans)
         finally:
             _FORKED = None
     else:
-        results = [_score_samples(pairs[s:e], frame, settings) for s, e in spans]
+        results = [score_batch(pairs, frame, settings, span) for span in spans]
+    return combine_batches(results, settings)
+
+
+def batch_spans(n: int) -> list[tuple[int, int]]:
+    """The batches of samples [start, end) that ``score_batch`` scores (of ``n`` samples)."""
+    return [(s, min(s + _SAMPLE_BATCH, n)) for s in range(0, n, _SAMPLE_BATCH)]
+
+
+def score_batch(pairs: Sequence[tuple[SampleGT, MapPredictions | None]], frame: str, settings: MapSettings,
+                span: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """The part of one batch (``batch_spans``) of the samples: per class (scores, TP flags, number of GT).
+    ``combine_batches`` of every batch's part, in order, is ``evaluate_map_detailed`` (a caller can compute the
+    parts wherever it likes: genad_eval.score computes them beside the other sections)."""
+    return _score_samples(pairs[span[0]:span[1]], frame, settings)
+
+
+def combine_batches(results: Sequence[list[tuple[np.ndarray, np.ndarray, int]]], settings: MapSettings
+                    ) -> MapEvaluation:
+    """The MapEvaluation of the parts of every batch, in sample order (``score_batch``)."""
     n_cls = len(MAP_CLASSES)
     scores = [[r[c][0] for r in results] for c in range(n_cls)]
     tps = [[r[c][1] for r in results] for c in range(n_cls)]

@@ -21,18 +21,20 @@ import os
 import re
 import signal
 import sys
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 from genad_eval.prediction_format import (
     PredictionError,
+    SamplePrediction,
     _loads,
     _NoGC,
     _Packed,
     _repeated_keys,
     _sample,
     _tables,
+    _unpack,
 )
 
 #: Where workers leave their arrays for the parent (a memory file system; absent outside Linux).
@@ -45,7 +47,8 @@ _PR_SET_PDEATHSIG = 1
 
 class Read(NamedTuple):
     """What a reader found: the document without its results, the tokens of ``results`` in file order, token →
-    ``_Packed`` (or the message of its first error) of every evaluated token, and the repeated keys
+    ``_Packed`` or ``SamplePrediction`` (or the message of its first error) of every evaluated token, and the
+    repeated keys
     (``prediction_format._repeated_keys``: "document", "meta", "results" → [(key, occurrences)])."""
 
     head: dict
@@ -59,10 +62,17 @@ class Read(NamedTuple):
 _TASK: tuple[str, set[str], str | None, int] | None = None
 
 
-def read_chunked(path, evaluated_tokens: set[str], workers: int, chunk_bytes: int | None) -> Read | None:
+def read_chunked(path, evaluated_tokens: set[str], workers: int, chunk_bytes: int | None,
+                 meanwhile: Callable[[], object] | None = None) -> Read | None:
     """The file read member by member in ``workers`` processes (errors of a sample are returned as its message
     instead of raised), or None when the file cannot be read member by member (the caller then reads it
-    plainly, which also reports every error about the file as a whole)."""
+    plainly, which also reports every error about the file as a whole). The values of ``packed`` are
+    ``SamplePrediction`` records (unpacked as the workers' results come in) or error messages.
+
+    ``meanwhile``: called (once, in this process) while the workers read, i.e. once they have started; called
+    first where the read is not parallel; not at all where this returns None before any reading (the caller
+    then calls it). What it raises is raised when the workers are done. Used to load the ground truth
+    meanwhile (genad_eval.score.score_file)."""
     from genad_eval import json_members
 
     buf = json_members.open_map(path)
@@ -84,10 +94,10 @@ def read_chunked(path, evaluated_tokens: set[str], workers: int, chunk_bytes: in
         chunk_bytes = max(1 << 20, min(64 << 20, -(-(size - first) // (4 * max(1, workers)))))
     spans = json_members.ranges(first, size, -(-(size - first) // chunk_bytes))
     with _NoGC():
-        members = _run_spans(spans, workers, evaluated_tokens, str(path))
+        members = _run_spans(spans, workers, evaluated_tokens, str(path), meanwhile)
     if members is None:
         return None
-    packed: dict[str, _Packed | str | None] = {}
+    packed: dict[str, SamplePrediction | str | None] = {}
     counts: dict[str, int] = {}
     for token, p in members:
         if token in packed:
@@ -99,30 +109,35 @@ def read_chunked(path, evaluated_tokens: set[str], workers: int, chunk_bytes: in
     return Read(head, keys, {t: p for t, p in packed.items() if p is not None}, repeated)
 
 
-def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set[str], name: str
-               ) -> list[tuple[str, _Packed | str | None]] | None:
-    """The members of ``spans`` of the file in file order (``_read_span``), read in ``workers`` processes
-    (their arrays come back through files in shared memory where there is one, else pickled); None when a span
-    cannot be read member by member."""
+def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set[str], name: str,
+               meanwhile: Callable[[], object] | None = None) -> list[tuple[str, SamplePrediction | str | None]] | None:
+    """The members of ``spans`` of the file in file order (``_read_span``, unpacked), read in ``workers``
+    processes (their arrays come back through files in shared memory where there is one, else pickled); None
+    when a span cannot be read member by member. ``meanwhile``: as in ``read_chunked``."""
     import multiprocessing
     import tempfile
     import threading
 
     global _TASK
-    out: list[tuple[str, _Packed | str | None]] = []
+    out: list[tuple[str, SamplePrediction | str | None]] = []
+    tables = _tables()
     if not (workers > 1 and len(spans) > 1 and "fork" in multiprocessing.get_all_start_methods()):
+        if meanwhile is not None:
+            meanwhile()
         _TASK = (name, evaluated_tokens, None, os.getpid())
         try:
             for span in spans:
                 members = _read_span(span)
                 if members is None:
                     return None
-                out.extend(members)
+                out.extend(_unpacked(members, tables))
         finally:
             _TASK = None
         return out
+    global _READER_PID
     previous = {}
     if threading.current_thread() is threading.main_thread():
+        _READER_PID = os.getpid()
         for sig in (signal.SIGTERM, signal.SIGHUP):
             previous[sig] = signal.signal(sig, _exit_on_signal)
     shared = None
@@ -132,12 +147,29 @@ def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set
             shared = tempfile.TemporaryDirectory(dir=_SHARED_MEMORY, prefix=f"{_PREFIX}{os.getpid()}-",
                                                  ignore_cleanup_errors=True)
         _TASK = (name, evaluated_tokens, shared.name if shared else None, os.getpid())
-        with multiprocessing.get_context("fork").Pool(min(workers, len(spans)), initializer=_worker_started,
-                                                      initargs=(os.getpid(),)) as pool:
-            for members in pool.imap(_read_span_for_parent, spans):     # leaving the block stops the workers
+        with worker_pool(min(workers, len(spans))) as pool:
+            results = pool.imap(_read_span_for_parent, spans)          # the workers start on every span now
+            failed = None
+            if meanwhile is not None:
+                try:
+                    meanwhile()
+                except Exception as exc:
+                    # raised once the workers are done: stopping a pool whose workers are just taking their
+                    # first tasks can leave terminate() waiting for ever (a CPython race); signals still stop it
+                    failed = exc
+            for members in results:                                      # leaving the block stops the workers
+                if failed is not None:
+                    if isinstance(members, tuple) and members and members[0] == "shared":
+                        try:
+                            os.unlink(members[1])
+                        except OSError:
+                            pass
+                    continue
                 if members is None:
                     return None
-                out.extend(_received(members))
+                out.extend(_unpacked(_received(members), tables))
+            if failed is not None:
+                raise failed
     finally:
         _TASK = None
         if shared is not None:
@@ -147,10 +179,43 @@ def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set
     return out
 
 
+def _unpacked(members: list[tuple[str, _Packed | str | None]], tables) -> list[tuple[str, SamplePrediction | str | None]]:
+    """``members`` with every ``_Packed`` value turned into its SamplePrediction."""
+    return [(t, p if p is None or isinstance(p, str) else _unpack(p, tables)) for t, p in members]
+
+
+#: The process that installed ``_exit_on_signal``.
+_READER_PID: int | None = None
+
+
 def _exit_on_signal(signum: int, frame) -> None:
     """SIGTERM / SIGHUP during a read: leave through SystemExit, which stops the workers and removes the
-    shared-memory folder on the way out."""
+    shared-memory folder on the way out. In a worker (which inherits the handler until its initializer has
+    run): end at once, as the default action would (a SystemExit raised in a starting worker is swallowed
+    and leaves it running, and the pool's terminate() waiting for it forever)."""
+    if os.getpid() != _READER_PID:
+        os._exit(128 + signum)
     raise SystemExit(128 + signum)
+
+
+def worker_pool(processes: int):
+    """A pool of ``processes`` forked workers that die with this process (``_worker_started``). SIGTERM and
+    SIGHUP are blocked in this thread while the workers are forked, so a worker is born with them blocked and
+    its initializer unblocks them once it has reset their handlers: a signal that reaches a worker that early
+    (``pool.terminate()`` sends SIGTERM) waits until then and ends it, where it would otherwise be lost in the
+    fork (Python drops the signals that arrive before the child has set itself up) or run this process's
+    handler there, and ``terminate()`` would wait for that worker forever. Here they wait until the pool
+    exists."""
+    import multiprocessing
+
+    blocked = {signal.SIGTERM, signal.SIGHUP}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, blocked) if hasattr(signal, "pthread_sigmask") else None
+    try:
+        return multiprocessing.get_context("fork").Pool(processes, initializer=_worker_started,
+                                                        initargs=(os.getpid(),))
+    finally:
+        if previous is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _worker_started(parent: int) -> None:
@@ -159,6 +224,8 @@ def _worker_started(parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, signal.SIG_DFL)
+    if hasattr(signal, "pthread_sigmask"):          # blocked while forked (worker_pool): a pending one ends us now
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGHUP})
     if sys.platform.startswith("linux"):
         import ctypes
         try:
@@ -169,7 +236,7 @@ def _worker_started(parent: int) -> None:
         os._exit(1)
 
 
-#: The initializer of every evaluator worker pool (``initargs=(os.getpid(),)``).
+#: The initializer of every evaluator worker pool (``initargs=(os.getpid(),)``; ``worker_pool`` uses it).
 die_with_parent = _worker_started
 
 

@@ -14,6 +14,7 @@ The format's names are re-exported here (``from genad_eval.predictions import FO
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 from genad_eval.prediction_format import (  # noqa: F401  (re-exported: the names callers import from here)
     FINITE,
@@ -60,19 +61,30 @@ from genad_eval.prediction_reader import read_chunked as _read_chunked
 
 
 def load_predictions(path, known_tokens: set[str], evaluated_tokens: set[str], allow_partial: bool = False,
-                     workers: int = 1, chunk_bytes: int | None = None) -> tuple[Predictions, dict]:
+                     workers: int = 1, chunk_bytes: int | None = None,
+                     meanwhile: Callable[[], object] | None = None) -> tuple[Predictions, dict]:
     """Read and validate a predictions file.
 
     ``known_tokens``: every sample token of the shards (a token outside them is an error);
     ``evaluated_tokens``: the tokens being scored (a missing one is an error unless ``allow_partial``).
     ``workers``: processes that parse and validate the samples; ``chunk_bytes``: bytes of the file per task
-    (default: a quarter of the file per worker, 1 to 64 MiB). Returns the predictions of the evaluated tokens and
+    (default: a quarter of the file per worker, 1 to 64 MiB). ``meanwhile``: a function called once, while the
+    workers read (before reading where the read is not parallel), so that other work (the ground truth) fills
+    this process's idle time; what it raises is raised. Returns the predictions of the evaluated tokens and
     a report {"missing": n, "ignored": n}. Errors (``PredictionError``) name the file, the sample token and the
     field; nothing is scored then.
     """
     path = Path(path)
-    read = _read_chunked(path, evaluated_tokens, workers, chunk_bytes)
+    calls = []
+
+    def once() -> None:
+        if meanwhile is not None and not calls:
+            calls.append(True)
+            meanwhile()
+
+    read = _read_chunked(path, evaluated_tokens, workers, chunk_bytes, meanwhile=once)
     if read is None:
+        once()
         read = _read_plain(path, known_tokens, evaluated_tokens, allow_partial)
     head, keys, packed, repeated = read
     meta, frame, _ = _check_document(path, head, repeated)
@@ -85,7 +97,7 @@ def load_predictions(path, known_tokens: set[str], evaluated_tokens: set[str], a
             p = packed[token]
             if isinstance(p, str):
                 raise PredictionError(p)
-            parsed[token] = sample = _unpack(p, tables)
+            parsed[token] = sample = p if isinstance(p, SamplePrediction) else _unpack(p, tables)
             for s in SECTIONS:
                 present[s] += getattr(sample, s) is not None
     n = len(parsed)

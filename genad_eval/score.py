@@ -44,7 +44,7 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
         """Seconds of a section: its worker's, the first time a section computed in parallel is used."""
         return worker_seconds.pop((section, settings), time.perf_counter() - t0)
 
-    if workers > 1:       # the per-protocol sections side by side in forked processes (map AP uses its own)
+    if workers > 1:       # every section's evaluations side by side in forked processes
         for key, (metrics, seconds) in _sections_in_parallel(predictions, samples, protocols, workers).items():
             cache[key], worker_seconds[key] = metrics, seconds
 
@@ -73,7 +73,7 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
             t0 = time.perf_counter()
             section["map"] = run("map", p.map, lambda pr, fr, st: _map_with_curves(pr, fr, st, workers),
                                  [(g, s.map) for g, s in samples])
-            seconds["map"] = time.perf_counter() - t0
+            seconds["map"] = took("map", p.map, t0)
         report["meta"]["seconds"][name] = seconds
         report[name] = section
     return report
@@ -83,16 +83,22 @@ _SECTION_FUNCTIONS = {"planning": planning.evaluate_planning, "motion": motion.e
                       "detection": detection.evaluate_detection}
 #: (frame, {section: pairs}) of the parallel pre-pass, inherited by the forked workers.
 _PASS: tuple | None = None
+#: The order in which the parallel jobs are handed out: the longest first (the nuScenes detection evaluation
+#: and the motion matching take seconds each on a val-sized set), the map AP batches (a fraction of a second
+#: each) last, so that they fill both workers to the end.
+_JOB_ORDER = {"detection": 0, "motion": 1, "planning": 2, "map": 3}
 
 
 def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence[str], workers: int) -> dict:
-    """``{(section, settings): (metrics, seconds)}`` of every distinct planning / motion / detection evaluation
-    the protocols ask for, computed in ``workers`` forked processes (each a pure function of the samples; the
-    same numbers as in one process). Empty where fork is not available."""
+    """``{(section, settings): (metrics, seconds)}`` of every distinct planning / motion / detection / map
+    evaluation the protocols ask for, computed in ``workers`` forked processes side by side: each planning,
+    motion and detection evaluation is one job, map AP one job per batch of samples (``map_ap.score_batch``,
+    combined here in sample order). Each is a pure function of the samples: the same numbers as in one
+    process. ``seconds``: the worker's seconds (summed over a map AP's batches). Empty where fork is not
+    available."""
     import multiprocessing
-    import os
 
-    from genad_eval.prediction_reader import die_with_parent
+    from genad_eval.prediction_reader import worker_pool
 
     global _PASS
     if "fork" not in multiprocessing.get_all_start_methods():
@@ -102,32 +108,52 @@ def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence
         pairs["planning"] = [(g, s.plan) for g, s in samples]
     if "agents" in predictions.sections:
         pairs["motion"] = pairs["detection"] = [(g, s.agents) for g, s in samples]
-    jobs = []
+    if "map" in predictions.sections:
+        pairs["map"] = [(g, s.map) for g, s in samples]
+    evaluations = []
     for name in protocols:
         if name == PDMS:
             continue
         p = PROTOCOLS[name]
-        for section, settings in (("planning", p.planning), ("motion", p.motion), ("detection", p.detection)):
-            if section in pairs and (section, settings) not in jobs:
-                jobs.append((section, settings))
+        for section, settings in (("planning", p.planning), ("motion", p.motion), ("detection", p.detection),
+                                  ("map", p.map)):
+            if section in pairs and (section, settings) not in evaluations:
+                evaluations.append((section, settings))
+    jobs = []
+    for section, settings in evaluations:
+        if section == "map":
+            jobs += [(section, settings, span) for span in map_ap.batch_spans(len(samples))]
+        else:
+            jobs.append((section, settings, None))
+    jobs.sort(key=lambda job: _JOB_ORDER[job[0]])          # stable: the protocols' order within a section
     if len(jobs) < 2:
         return {}
     _PASS = (predictions.frame, pairs)
     try:
-        with multiprocessing.get_context("fork").Pool(min(workers, len(jobs)), initializer=die_with_parent,
-                                                      initargs=(os.getpid(),)) as pool:
-            results = pool.map(_run_section, jobs, chunksize=1)
+        with worker_pool(min(workers, len(jobs))) as pool:
+            done = dict(pool.imap_unordered(_run_job, list(enumerate(jobs)), chunksize=1))
     finally:
         _PASS = None
-    return dict(zip(jobs, results))
+    out = {}
+    for section, settings in evaluations:
+        mine = [i for i, job in enumerate(jobs) if job[:2] == (section, settings)]
+        if section == "map":
+            ev = map_ap.combine_batches([done[i][0] for i in mine], settings)
+            out[(section, settings)] = (_map_metrics(ev), sum(done[i][1] for i in mine))
+        else:
+            out[(section, settings)] = done[mine[0]]
+    return out
 
 
-def _run_section(job: tuple[str, object]) -> tuple[dict, float]:
-    section, settings = job
+def _run_job(job: tuple[int, tuple]) -> tuple[int, tuple[object, float]]:
+    index, (section, settings, span) = job
     frame, pairs = _PASS
     t0 = time.perf_counter()
-    metrics = _SECTION_FUNCTIONS[section](pairs[section], frame, settings)
-    return metrics, time.perf_counter() - t0
+    if section == "map":
+        result = map_ap.score_batch(pairs["map"], frame, settings, span)
+    else:
+        result = _SECTION_FUNCTIONS[section](pairs[section], frame, settings)
+    return index, (result, time.perf_counter() - t0)
 
 
 def _pdms_section(predictions: Predictions, samples, scenes: dict | None) -> dict:
@@ -143,7 +169,11 @@ def _pdms_section(predictions: Predictions, samples, scenes: dict | None) -> dic
 
 def _map_with_curves(pairs, frame: str, settings, workers: int) -> dict:
     """Map metrics plus ``_pr_curves`` ("<class> @ <threshold> m" → (recall, precision)) for the plots."""
-    ev = map_ap.evaluate_map_detailed(pairs, frame, settings, workers=workers)
+    return _map_metrics(map_ap.evaluate_map_detailed(pairs, frame, settings, workers=workers))
+
+
+def _map_metrics(ev: map_ap.MapEvaluation) -> dict:
+    """``_map_with_curves`` of an evaluation."""
     curves = {f"{cls} @ {thr:g} m": (c.recall, c.precision) for cls, by_thr in ev.curves.items()
               for thr, c in by_thr.items()}
     return {**ev.metrics, "_pr_curves": curves}
@@ -151,8 +181,8 @@ def _map_with_curves(pairs, frame: str, settings, workers: int) -> dict:
 
 def score_file(predictions_path: Path | str, gt_path: Path | str | None = None, split: str = "val",
                protocols: Sequence[str] = ("genad",), allow_partial: bool = False, workers: int = 1) -> dict:
-    """Validate ``predictions_path`` against the shards' tokens, load the ground truth of ``split`` and score;
-    ``workers`` processes read the predictions and compute map AP. ``gt_path`` None: the shards named by the
+    """Validate ``predictions_path`` against the shards' tokens, load the ground truth of ``split`` (while the
+    workers read the predictions) and score; ``workers`` processes read the predictions and score. ``gt_path`` None: the shards named by the
     predictions' ``meta.shards`` (``shards_from_meta``)."""
     from genad_data.shards.reader import Shards
 
@@ -160,9 +190,17 @@ def score_file(predictions_path: Path | str, gt_path: Path | str | None = None, 
         gt_path = shards_from_meta(predictions_path)
     shards = Shards.open(gt_path)
     known = set(shards.read(columns=["sample_token"]).column("sample_token").to_pylist())
-    gt = load_ground_truth(gt_path, split)
-    predictions, info = load_predictions(predictions_path, known, set(gt), allow_partial=allow_partial,
-                                         workers=workers)
+    evaluated = set(shards.read(columns=["sample_token"], split=split).column("sample_token").to_pylist())
+    loaded: dict = {}
+
+    def ground_truth() -> None:          # while the workers read the predictions (this process waits then)
+        loaded["gt"] = load_ground_truth(gt_path, split)
+
+    predictions, info = load_predictions(predictions_path, known, evaluated, allow_partial=allow_partial,
+                                         workers=workers, meanwhile=ground_truth)
+    gt = loaded["gt"]
+    if set(gt) != evaluated:             # the same rows (one filter); a mismatch would be a bug
+        raise RuntimeError("the ground truth does not cover the tokens of the split")
     scenes = None
     if PDMS in protocols:
         from genad_eval.pdms.shard_scenes import load_pdms_scenes

@@ -4,6 +4,7 @@ apply."""
 from __future__ import annotations
 
 import json
+import os
 import math
 import re
 from pathlib import Path
@@ -261,3 +262,23 @@ def test_nan_written_by_python_is_read_in_the_workers(tmp_path):
     path = _write(tmp_path, doc)
     read = predictions._read_chunked(Path(path), EVALUATED, 2, 700)
     assert read is not None and read[2][TOKENS[6]].endswith(f"results['{TOKENS[6]}'].agents[0].yaw: NaN or inf")
+
+
+@pytest.mark.parametrize("workers, plain", [(2, False), (1, False), (2, True)])
+def test_meanwhile_is_called_once_whichever_reader_reads(tmp_path, workers, plain):
+    path = _write(tmp_path, _doc() if not plain else {"results": _doc()["results"], "meta": _doc()["meta"]})
+    calls = []
+    got = load_predictions(path, KNOWN, EVALUATED, workers=workers, chunk_bytes=700, meanwhile=lambda: calls.append(1))
+    assert calls == [1]
+    _assert_same(got, _plain(path))
+
+
+def test_an_error_of_meanwhile_is_raised_and_leaves_no_shared_memory(tmp_path):
+    path = _write(tmp_path, _doc())
+
+    def fail():
+        raise RuntimeError("ground truth unreadable")
+
+    with pytest.raises(RuntimeError, match="ground truth unreadable"):
+        load_predictions(path, KNOWN, EVALUATED, workers=2, chunk_bytes=700, meanwhile=fail)
+    assert not list(Path(prediction_reader._SHARED_MEMORY).glob(f"genad-eval-{os.getpid()}-*"))

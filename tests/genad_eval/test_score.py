@@ -206,7 +206,7 @@ from cli.eval import main
 from genad_eval import prediction_reader, predictions
 read_span, read_chunked = prediction_reader._read_span, prediction_reader.read_chunked
 prediction_reader._read_span = lambda span: (time.sleep(0.3), read_span(span))[1]
-predictions._read_chunked = lambda path, tokens, workers, chunk_bytes: read_chunked(path, tokens, workers, 4000)
+predictions._read_chunked = lambda path, tokens, workers, chunk_bytes, **kw: read_chunked(path, tokens, workers, 4000, **kw)
 main(sys.argv[1:])
 """
 
