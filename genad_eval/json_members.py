@@ -52,7 +52,24 @@ def release(buf: mmap.mmap, start: int, stop: int) -> None:
 
 def _members(buf, start: int) -> Iterator[tuple[int, int]]:
     """(offset of the key's opening quote, offset of the value's ``{``) of every member whose colon is at or
-    after ``start``, in file order."""
+    after ``start``, in file order.
+
+    Found from the ``{`` bytes (a few hundred per sample; ``find`` of one byte runs at memory speed, where a
+    regular expression looking at every colon was ≈ 10 % of reading a sample): a ``{`` preceded by a colon
+    (JSON whitespace between) is an object-valued member; its key is the string before the colon."""
+    find = buf.find
+    brace = find(b"{", start)
+    while brace >= 0:
+        colon = _last_non_space(buf, brace)
+        if colon >= start and buf[colon] == 0x3A:
+            j = _last_non_space(buf, colon)
+            if j >= 33 and buf[j] == 0x22 and buf[j - 33] == 0x22 and _HEX.fullmatch(buf, j - 32, j):
+                yield j - 33, brace
+        brace = find(b"{", brace + 1)
+
+
+def _members_by_colon(buf, start: int) -> Iterator[tuple[int, int]]:
+    """``_members`` by a regular expression over the colons (the reference the tests compare with)."""
     for m in _COLON.finditer(buf, start):
         j = _last_non_space(buf, m.start())
         if j >= 33 and buf[j] == 0x22 and buf[j - 33] == 0x22 and _HEX.fullmatch(buf, j - 32, j):

@@ -282,3 +282,16 @@ def test_an_error_of_meanwhile_is_raised_and_leaves_no_shared_memory(tmp_path):
     with pytest.raises(RuntimeError, match="ground truth unreadable"):
         load_predictions(path, KNOWN, EVALUATED, workers=2, chunk_bytes=700, meanwhile=fail)
     assert not list(Path(prediction_reader._SHARED_MEMORY).glob(f"genad-eval-{os.getpid()}-*"))
+
+
+def test_members_found_from_the_braces_are_those_of_every_colon():
+    import random
+
+    rng = random.Random(3)
+    pieces = [b"{", b"}", b":", b" ", b"\n", b"\t", b'"', b",", b"[", b"]", b"a", b"0", b"f"]
+    for _ in range(3000):
+        parts = [(b'"' + bytes(rng.choice(b"0123456789abcdef") for _ in range(32)) + b'"') if rng.random() < 0.2
+                 else rng.choice(pieces) for _ in range(rng.randrange(1, 30))]
+        text = b"".join(parts)
+        start = rng.randrange(len(text) + 1)
+        assert list(json_members._members(text, start)) == list(json_members._members_by_colon(text, start))
