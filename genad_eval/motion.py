@@ -189,7 +189,19 @@ def match_agents(pred_center: np.ndarray, pred_label: np.ndarray, gt_center: np.
     """Accepted (prediction, GT) index pairs of the Hungarian assignment on BEV centre distance (rule 3)."""
     if len(pred_center) == 0 or len(gt_center) == 0:
         return []
-    dist = np.linalg.norm(pred_center[:, None, :2] - gt_center[None, :, :2], axis=2)
+    return _match(_centre_distances(pred_center, gt_center), pred_label, gt_label, settings)
+
+
+def _centre_distances(pred_center: np.ndarray, gt_center: np.ndarray) -> np.ndarray:
+    """(P, G) BEV distances of the centres."""
+    return np.linalg.norm(pred_center[:, None, :2] - gt_center[None, :, :2], axis=2)
+
+
+def _match(dist: np.ndarray | None, pred_label: np.ndarray, gt_label: np.ndarray,
+           settings: MotionSettings) -> list[tuple[int, int]]:
+    """``match_agents`` from the centre distances (None: no prediction or no GT)."""
+    if dist is None:
+        return []
     matchable, bucket_id = _class_tables(settings)
     allowed = matchable[pred_label][:, None] & matchable[gt_label][None, :] & (dist <= settings.match_distance_m)
     if settings.class_aware:
@@ -238,61 +250,114 @@ def _pair_errors(trajectories, kept: np.ndarray, future: np.ndarray,
 def sample_motion_counts(gt: SampleGT, pred: AgentPredictions | None, frame: str,
                          settings: MotionSettings) -> dict[str, MotionCounts]:
     """The per-bucket counts of one sample."""
-    counts = {name: MotionCounts() for name, _ in settings.buckets}
-    bucket = _bucket_of(settings)
-    agents = motion_gt(gt, frame, settings)
-    for lab, n in zip(agents.label, agents.num_valid):
-        if int(lab) in bucket and n == NUM_STEPS:
-            counts[bucket[int(lab)]].num_gt += 1
-    if pred is None or len(pred.score) == 0:
-        return counts
+    return _sample_counts_many(gt, pred, frame, (settings,))[0]
 
-    kept = np.flatnonzero(np.asarray(pred.score, dtype=np.float64) > settings.score_threshold)
-    p_center = np.asarray(pred.center, dtype=np.float64).reshape(-1, 3)[kept, :2]
-    p_label = np.asarray(pred.label, dtype=np.int64).reshape(-1)[kept]
-    pairs = match_agents(p_center, p_label, agents.center, agents.label, settings)
 
-    # the matched pairs that count, in assignment order; their errors computed together per valid-prefix length
-    counted = [(p, g, bucket[int(agents.label[g])], int(agents.num_valid[g])) for p, g in pairs
-               if int(agents.label[g]) in bucket and agents.num_valid[g] > 0]
-    errors = _pair_errors(pred.trajectories, kept, agents.future, counted)
-    for (_, _, name, _), (ade, fde) in zip(counted, errors):
-        c = counts[name]
-        c.sum_ade += ade
-        c.num_ade += 1
-        if fde is not None:
-            c.sum_fde += fde
-            c.num_fde += 1
-            if fde <= settings.miss_threshold_m:
-                c.num_hit += 1
-            else:
-                c.num_miss += 1
+def _gt_key(settings: MotionSettings) -> tuple:
+    """The settings that decide a sample's GT agents (``motion_gt``)."""
+    return settings.gt_min_lidar_pts, settings.gt_window_lidar_x_m, settings.gt_window_lidar_y_m
 
-    matched = np.zeros(len(kept), dtype=bool)
-    matched[[p for p, _ in pairs]] = True
-    unmatched = np.flatnonzero(~matched)
-    if not settings.fp_outside_window and len(unmatched):
-        lidar_from_eval = eval_from_ego(gt, "lidar") @ np.linalg.inv(eval_from_ego(gt, frame))
-        centers = np.asarray(pred.center, dtype=np.float64).reshape(-1, 3)[kept[unmatched]]
-        unmatched = unmatched[_in_window(points_to(lidar_from_eval, centers)[:, :2], settings)]
-    for p in unmatched:
-        name = bucket.get(int(p_label[p]))
-        if name is not None:
-            counts[name].num_fp += 1
-    return counts
+
+def _sample_counts_many(gt: SampleGT, pred: AgentPredictions | None, frame: str,
+                        settings_seq: Sequence[MotionSettings]) -> list[dict[str, MotionCounts]]:
+    """``sample_motion_counts`` of one sample for each of ``settings_seq``; what several settings share (the GT
+    agents, the kept predictions, the centre distances, each matched pair's errors) is computed once, with the
+    same values (every step is elementwise or reduced per pair; ``_pair_errors``)."""
+    out = []
+    agents_of: dict[tuple, MotionGT] = {}
+    kept_of: dict[float, tuple] = {}
+    dist_of: dict[tuple, np.ndarray] = {}
+    errors_of: dict[tuple, tuple[float, float | None]] = {}
+    to_lidar = None
+    for settings in settings_seq:
+        counts = {name: MotionCounts() for name, _ in settings.buckets}
+        out.append(counts)
+        bucket = _bucket_of(settings)
+        key = _gt_key(settings)
+        agents = agents_of.get(key)
+        if agents is None:
+            agents = agents_of[key] = motion_gt(gt, frame, settings)
+        for lab, n in zip(agents.label, agents.num_valid):
+            if int(lab) in bucket and n == NUM_STEPS:
+                counts[bucket[int(lab)]].num_gt += 1
+        if pred is None or len(pred.score) == 0:
+            continue
+        found = kept_of.get(settings.score_threshold)
+        if found is None:
+            kept = np.flatnonzero(np.asarray(pred.score, dtype=np.float64) > settings.score_threshold)
+            found = kept_of[settings.score_threshold] = (
+                kept, np.asarray(pred.center, dtype=np.float64).reshape(-1, 3)[kept, :2],
+                np.asarray(pred.label, dtype=np.int64).reshape(-1)[kept])
+        kept, p_center, p_label = found
+        dist = None
+        if len(p_center) and len(agents.center):
+            dist = dist_of.get((key, settings.score_threshold))
+            if dist is None:
+                dist = dist_of[(key, settings.score_threshold)] = _centre_distances(p_center, agents.center)
+        pairs = _match(dist, p_label, agents.label, settings)
+
+        # the matched pairs that count, in assignment order; their errors computed together per valid-prefix
+        # length (once for all settings that share the GT agents and the kept predictions)
+        counted = [(p, g, bucket[int(agents.label[g])], int(agents.num_valid[g])) for p, g in pairs
+                   if int(agents.label[g]) in bucket and agents.num_valid[g] > 0]
+        shared = (key, settings.score_threshold)
+        todo = [c for c in counted if (shared, c[0], c[1]) not in errors_of]
+        for c, e in zip(todo, _pair_errors(pred.trajectories, kept, agents.future, todo)):
+            errors_of[(shared, c[0], c[1])] = e
+        for p, g, name, _ in counted:
+            ade, fde = errors_of[(shared, p, g)]
+            c = counts[name]
+            c.sum_ade += ade
+            c.num_ade += 1
+            if fde is not None:
+                c.sum_fde += fde
+                c.num_fde += 1
+                if fde <= settings.miss_threshold_m:
+                    c.num_hit += 1
+                else:
+                    c.num_miss += 1
+
+        matched = np.zeros(len(kept), dtype=bool)
+        matched[[p for p, _ in pairs]] = True
+        unmatched = np.flatnonzero(~matched)
+        if not settings.fp_outside_window and len(unmatched):
+            if to_lidar is None:
+                to_lidar = eval_from_ego(gt, "lidar") @ np.linalg.inv(eval_from_ego(gt, frame))
+            centers = np.asarray(pred.center, dtype=np.float64).reshape(-1, 3)[kept[unmatched]]
+            unmatched = unmatched[_in_window(points_to(to_lidar, centers)[:, :2], settings)]
+        for p in unmatched:
+            name = bucket.get(int(p_label[p]))
+            if name is not None:
+                counts[name].num_fp += 1
+    return out
 
 
 def accumulate_motion(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], frame: str,
                       settings: MotionSettings = VAD) -> dict[str, MotionCounts]:
     """Per-bucket counts summed over all samples (``fut_valid_flag`` is not used, as VAD)."""
-    total = {name: MotionCounts() for name, _ in settings.buckets}
+    return accumulate_motion_many(pairs, frame, (settings,))[0]
+
+
+def accumulate_motion_many(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], frame: str,
+                           settings_seq: Sequence[MotionSettings]) -> list[dict[str, MotionCounts]]:
+    """``accumulate_motion`` for each of ``settings_seq`` in one pass over the samples (the same sums, added in
+    the same order; what the settings share is computed once per sample)."""
+    totals = [{name: MotionCounts() for name, _ in settings.buckets} for settings in settings_seq]
     for gt, pred in pairs:
-        for name, c in sample_motion_counts(gt, pred, frame, settings).items():
-            total[name].add(c)
-    return total
+        for total, counts in zip(totals, _sample_counts_many(gt, pred, frame, settings_seq)):
+            for name, c in counts.items():
+                total[name].add(c)
+    return totals
 
 
 def evaluate_motion(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], frame: str,
                     settings: MotionSettings = VAD) -> dict[str, dict[str, float]]:
     """``{bucket: {"epa", "min_ade", "min_fde", "miss_rate"}}`` over the samples (module docstring, rule 6)."""
-    return {name: c.metrics(settings.fp_weight) for name, c in accumulate_motion(pairs, frame, settings).items()}
+    return evaluate_motion_many(pairs, frame, (settings,))[0]
+
+
+def evaluate_motion_many(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], frame: str,
+                         settings_seq: Sequence[MotionSettings]) -> list[dict[str, dict[str, float]]]:
+    """``evaluate_motion`` for each of ``settings_seq``, in one pass over the samples (the same numbers)."""
+    return [{name: c.metrics(settings.fp_weight) for name, c in total.items()}
+            for settings, total in zip(settings_seq, accumulate_motion_many(pairs, frame, settings_seq))]
