@@ -37,7 +37,7 @@ violation goes the plain route too, which names the field.
 from __future__ import annotations
 
 import operator
-from itertools import chain
+from itertools import chain, repeat
 
 import numpy as np
 import orjson
@@ -180,8 +180,10 @@ def _agents(agents: list, tables: _Tables) -> tuple[_Packed, bytes] | None:
     box = np.empty((k, 10))
     traj = np.empty((k, m * NUM_STEPS * 2))
     traj_scores = np.empty((k, m))
-    label = [None] * k
-    attribute = [None] * k
+    label_ids = np.empty(k, dtype=np.int64)
+    attr_ids = np.empty(k, dtype=np.int64)
+    skeletons = np.empty(k, dtype=object)
+    codes = {name: i for i, name in enumerate(tables.attribute_names[:-1])}
     for layout, members, idx in groups:
         keys = layout.keys
         if not all(map(keys.__eq__, map(layout.get_keys, members))):
@@ -192,14 +194,21 @@ def _agents(agents: list, tables: _Tables) -> tuple[_Packed, bytes] | None:
                         count=n * m * NUM_STEPS * 2)
         s = np.fromiter(chain.from_iterable(map(layout.get_scores, members)), np.float64, count=n * m)
         labels = list(map(layout.get_label, members))
-        attrs = list(map(layout.get_attribute, members)) if layout.get_attribute else [None] * n
+        lid = list(map(tables.labels.get, labels))
+        if layout.get_attribute is not None:
+            attrs = list(map(layout.get_attribute, members))
+            aid = list(map(codes.get, attrs))
+        else:
+            attrs, aid = repeat(None, n), -1
+        if None in lid or (aid != -1 and None in aid):
+            return None
+        sk = list(map(layout.skeleton, labels, attrs))
         if idx is None:
             box, traj, traj_scores = rows.reshape(k, 10), t.reshape(k, -1), s.reshape(k, m)
-            label, attribute = labels, attrs
+            label_ids[:], attr_ids[:], skeletons[:] = lid, aid, sk
         else:
             box[idx], traj[idx], traj_scores[idx] = rows.reshape(n, 10), t.reshape(n, -1), s.reshape(n, m)
-            for j, i in enumerate(idx.tolist()):
-                label[i], attribute[i] = labels[j], attrs[j]
+            label_ids[idx], attr_ids[idx], skeletons[idx] = lid, aid, sk
     center, size, velocity = box[:, 0:3].copy(), box[:, 3:6].copy(), box[:, 6:8].copy()
     yaw, score = box[:, 8].copy(), box[:, 9].copy()
     traj = traj.reshape(k * m, NUM_STEPS, 2)
@@ -207,17 +216,9 @@ def _agents(agents: list, tables: _Tables) -> tuple[_Packed, bytes] | None:
     if not (POSITION.holds(center) and SIZE.holds(size) and SPEED.holds(velocity) and YAW.holds(yaw)
             and SCORE.holds(score) and POSITION.holds(traj) and FINITE.holds(traj_scores)):
         return None
-    codes = {name: i for i, name in enumerate(tables.attribute_names[:-1])}
-    label_ids = list(map(tables.labels.get, label))
-    attr_ids = [-1 if a is None else codes.get(a) for a in attribute]
-    if None in label_ids or None in attr_ids:
-        return None
-    if len(layouts) == 1:
-        skeleton = b",".join(map(first.skeleton, label, attribute))
-    else:
-        skeleton = b",".join(layouts[n].skeleton(lab, att) for n, lab, att in zip(lengths, label, attribute))
-    packed = (center, size, yaw, velocity, np.array(label_ids, dtype=np.int64), score,
-              np.array(attr_ids, dtype=np.int64), np.full(k, m, dtype=np.int64), traj, traj_scores)
+    skeleton = b",".join(skeletons.tolist())
+    packed = (center, size, yaw, velocity, label_ids, score, attr_ids, np.full(k, m, dtype=np.int64), traj,
+              traj_scores)
     return packed, skeleton
 
 
@@ -308,7 +309,7 @@ def _packed(text, flat, tables: _Tables) -> _Packed | None:
                 return None
             skeleton.append(b'"plan":' + _PLAN_SKELETON)
         else:
-            if not items or not all(type(x) is list and x for x in items):
+            if not items or set(map(type, items)) != {list} or not all(items):
                 return None
             found = _agents(items, tables) if name == "agents" else _map(items, tables)
             if found is None:
