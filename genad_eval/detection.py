@@ -162,10 +162,19 @@ def evaluate_detection(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]]
     return compute_detection(pairs, frame, settings).metrics
 
 
+def evaluate_detection_many(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], frame: str,
+                            settings_seq: Sequence[DetectionSettings]) -> list[dict]:
+    """``evaluate_detection`` for each of ``settings_seq``; the boxes in the global frame (ground truth, bicycle
+    racks, predictions before the settings' filters) are gathered once for all of them (the same values)."""
+    shared = _global_boxes(pairs, frame)
+    return [compute_detection(pairs, frame, settings, shared).metrics for settings in settings_seq]
+
+
 def compute_detection(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], frame: str,
-                      settings: DetectionSettings = NUSCENES) -> DetectionResult:
-    """The metrics and every PR / TP curve (see ``evaluate_detection``)."""
-    gt, pred = _evaluated_boxes(pairs, frame, settings)
+                      settings: DetectionSettings = NUSCENES, shared: tuple | None = None) -> DetectionResult:
+    """The metrics and every PR / TP curve (see ``evaluate_detection``). ``shared``: ``_global_boxes(pairs,
+    frame)`` where the caller has it."""
+    gt, pred = _evaluated_boxes(pairs, frame, settings, shared)
 
     # processing order: descending (score, index), the devkit's reversed sort
     order = np.lexsort((pred["index"], pred["score"]))[::-1]
@@ -226,15 +235,22 @@ def evaluated_masks(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]], f
     return out
 
 
-def _evaluated_boxes(pairs, frame: str, settings: DetectionSettings) -> tuple[dict, dict]:
-    """Ground truth and predictions (global frame) after every filter."""
+def _global_boxes(pairs, frame: str) -> tuple[dict, dict, dict]:
+    """(ground truth, bicycle racks, predictions before any filter), in the global frame."""
     if frame not in FRAMES:
         raise ValueError(f"unknown frame {frame!r} (expected one of {FRAMES})")
     tokens = [g.token for g, _ in pairs]
     if len(set(tokens)) != len(tokens):
         raise ValueError("evaluate_detection: a sample token appears twice")
     gt, racks = _ground_truth(pairs)
-    pred = _predictions(pairs, frame, settings)
+    return gt, racks, _all_predictions(pairs, frame)
+
+
+def _evaluated_boxes(pairs, frame: str, settings: DetectionSettings, shared: tuple | None = None
+                     ) -> tuple[dict, dict]:
+    """Ground truth and predictions (global frame) after every filter."""
+    gt, racks, everything = shared if shared is not None else _global_boxes(pairs, frame)
+    pred = _filtered(everything, pairs, settings)
     ego_t = np.array([g.ego2global[:3, 3] for g, _ in pairs], dtype=np.float64).reshape(-1, 3)
     keep_gt = _in_range(gt, ego_t, settings)
     keep_pred = _in_range(pred, ego_t, settings)
@@ -317,8 +333,9 @@ class _Lookup:
         return [self.items[i] for i in index.tolist()]
 
 
-def _predictions(pairs, frame: str, settings: DetectionSettings) -> dict:
-    """The predictions in the global frame after the settings' pre-filters (score, ego window)."""
+def _all_predictions(pairs, frame: str) -> dict:
+    """Every prediction in the global frame, with ``ego_center`` (its centre in the ego frame, for the ego
+    window)."""
     agents = [(s, a) for s, (_, a) in enumerate(pairs) if a is not None and len(a.score)]
     sid = np.concatenate([np.full(len(a.score), s, np.int64) for s, a in agents]) if agents else np.zeros(0, np.int64)
     center = _gather([a.center for _, a in agents], (3,))
@@ -341,23 +358,29 @@ def _predictions(pairs, frame: str, settings: DetectionSettings) -> dict:
         center = _rot_apply(L[:, :3, :3], sid, center) + L[sid, :3, 3]
         heading = _rot_apply(L[:, :3, :3], sid, heading)
         vel3 = _rot_apply(L[:, :3, :3], sid, vel3)
+    center_g = _rot_apply(E[:, :3, :3], sid, center) + E[sid, :3, 3]
+    heading_g = _rot_apply(E[:, :3, :3], sid, heading)
+    vel_g = _rot_apply(E[:, :3, :3], sid, vel3)[:, :2]
+    return {"sample": sid, "index": index, "center": center_g, "yaw": np.arctan2(heading_g[:, 1], heading_g[:, 0]),
+            "size": size, "velocity": vel_g, "label": label, "score": score, "attribute": attribute, "row": row,
+            "ego_center": center}
+
+
+def _filtered(pred: dict, pairs, settings: DetectionSettings) -> dict:
+    """The predictions after the settings' pre-filters (score, ego window; every value as computed for all)."""
+    score, center = pred["score"], pred["ego_center"]
     keep = np.ones(len(score), bool)
     if settings.min_score is not None:
         keep &= score >= settings.min_score
     if settings.pred_ego_window is not None:
         hx, hy = settings.pred_ego_window
         keep &= (np.abs(center[:, 0]) <= hx) & (np.abs(center[:, 1]) <= hy)
-    counts = np.bincount(sid[keep], minlength=len(pairs))
+    counts = np.bincount(pred["sample"][keep], minlength=len(pairs))
     if len(counts) and counts.max() > settings.max_boxes_per_sample:
         s = int(np.argmax(counts))
         raise ValueError(f"evaluate_detection: sample {pairs[s][0].token!r} has {counts[s]} predicted boxes "
                          f"(at most {settings.max_boxes_per_sample} allowed, as in the devkit)")
-    center_g = _rot_apply(E[:, :3, :3], sid, center) + E[sid, :3, 3]
-    heading_g = _rot_apply(E[:, :3, :3], sid, heading)
-    vel_g = _rot_apply(E[:, :3, :3], sid, vel3)[:, :2]
-    pred = {"sample": sid, "index": index, "center": center_g, "yaw": np.arctan2(heading_g[:, 1], heading_g[:, 0]),
-            "size": size, "velocity": vel_g, "label": label, "score": score, "attribute": attribute, "row": row}
-    return _subset(pred, keep)
+    return _subset({k: v for k, v in pred.items() if k != "ego_center"}, keep)
 
 
 def _subset(boxes: dict, mask) -> dict:

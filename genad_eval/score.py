@@ -47,14 +47,15 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
     if workers > 1:       # every section's evaluations side by side in forked processes
         for key, (metrics, seconds) in _sections_in_parallel(predictions, samples, protocols, workers).items():
             cache[key], worker_seconds[key] = metrics, seconds
-    if "agents" in predictions.sections and not any(k[0] == "motion" for k in cache):
-        # every protocol's motion settings in one pass over the samples (they share most of the work)
-        settings = _distinct([PROTOCOLS[n].motion for n in protocols if n != PDMS])
-        t0 = time.perf_counter()
-        results = motion.evaluate_motion_many([(g, s.agents) for g, s in samples], frame, settings)
-        for i, (st, metrics) in enumerate(zip(settings, results)):
-            cache[("motion", st)] = metrics
-            worker_seconds[("motion", st)] = time.perf_counter() - t0 if i == 0 else 0.0
+    for section, many in _MANY.items():
+        if "agents" in predictions.sections and not any(k[0] == section for k in cache):
+            # every protocol's settings of the section at once (they share much of the work)
+            settings = _distinct([getattr(PROTOCOLS[n], section) for n in protocols if n != PDMS])
+            t0 = time.perf_counter()
+            results = many([(g, s.agents) for g, s in samples], frame, settings)
+            for i, (st, metrics) in enumerate(zip(settings, results)):
+                cache[(section, st)] = metrics
+                worker_seconds[(section, st)] = time.perf_counter() - t0 if i == 0 else 0.0
 
     for name in protocols:
         if name == PDMS:
@@ -89,6 +90,8 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
 
 _SECTION_FUNCTIONS = {"planning": planning.evaluate_planning, "motion": motion.evaluate_motion,
                       "detection": detection.evaluate_detection}
+#: The sections whose evaluations of several settings share work: evaluated for all settings at once.
+_MANY = {"motion": motion.evaluate_motion_many, "detection": detection.evaluate_detection_many}
 #: (frame, {section: pairs}) of the parallel pre-pass, inherited by the forked workers.
 _PASS: tuple | None = None
 #: The order in which the parallel jobs are handed out: the longest first (the motion matching of every
@@ -99,12 +102,12 @@ _JOB_ORDER = {"motion": 0, "detection": 1, "planning": 2, "map": 3}
 
 def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence[str], workers: int) -> dict:
     """``{(section, settings): (metrics, seconds)}`` of every distinct planning / motion / detection / map
-    evaluation the protocols ask for, computed in ``workers`` forked processes side by side: each planning and
-    detection evaluation is one job, every motion settings together one job (``motion.evaluate_motion_many``),
-    map AP one job per batch of samples (``map_ap.score_batch``, combined here in sample order). Each is a pure
-    function of the samples: the same numbers as in one process. ``seconds``: the worker's seconds (summed over
-    a map AP's batches; a motion pass's under its first settings, 0 for the others). Empty where fork is not
-    available."""
+    evaluation the protocols ask for, computed in ``workers`` forked processes side by side: each planning
+    evaluation is one job, every motion settings together one job and every detection settings another
+    (``_MANY``), map AP one job per batch of samples (``map_ap.score_batch``, combined here in sample order).
+    Each is a pure function of the samples: the same numbers as in one process. ``seconds``: the worker's
+    seconds (summed over a map AP's batches; a job of several settings under its first, 0 for the others).
+    Empty where fork is not available."""
     import multiprocessing
 
     from genad_eval.prediction_reader import worker_pool
@@ -129,14 +132,15 @@ def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence
             if section in pairs and (section, settings) not in evaluations:
                 evaluations.append((section, settings))
     jobs = []
-    motions = tuple(st for section, st in evaluations if section == "motion")
+    together = {section: tuple(st for sec, st in evaluations if sec == section) for section in _MANY}
     for section, settings in evaluations:
         if section == "map":
             jobs += [(section, settings, span) for span in map_ap.batch_spans(len(samples))]
-        elif section != "motion":
+        elif section not in _MANY:
             jobs.append((section, settings, None))
-    if motions:                 # one job: every motion settings in one pass (motion.evaluate_motion_many)
-        jobs.append(("motion", motions, None))
+    for section, settings in together.items():      # one job each: every settings at once (_MANY)
+        if settings:
+            jobs.append((section, settings, None))
     jobs.sort(key=lambda job: _JOB_ORDER[job[0]])          # stable: the protocols' order within a section
     if len(jobs) < 2:
         return {}
@@ -148,9 +152,9 @@ def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence
         _PASS = None
     out = {}
     for section, settings in evaluations:
-        if section == "motion":
-            i = next(i for i, job in enumerate(jobs) if job[0] == "motion")
-            k = motions.index(settings)
+        if section in _MANY:
+            i = next(i for i, job in enumerate(jobs) if job[0] == section)
+            k = together[section].index(settings)
             out[(section, settings)] = (done[i][0][k], done[i][1] if k == 0 else 0.0)
             continue
         mine = [i for i, job in enumerate(jobs) if job[:2] == (section, settings)]
@@ -172,8 +176,8 @@ def _run_job(job: tuple[int, tuple]) -> tuple[int, tuple[object, float]]:
     t0 = time.perf_counter()
     if section == "map":
         result = map_ap.score_batch(pairs["map"], frame, settings, span)
-    elif section == "motion":
-        result = motion.evaluate_motion_many(pairs["motion"], frame, settings)
+    elif section in _MANY:
+        result = _MANY[section](pairs[section], frame, settings)
     else:
         result = _SECTION_FUNCTIONS[section](pairs[section], frame, settings)
     return index, (result, time.perf_counter() - t0)
