@@ -183,18 +183,33 @@ class AnnotationTable(Sequence):
         return (f"{self.path}: record {self.tokens[i]} field {fld!r} refers to missing {target} {value!r}")
 
     def __getstate__(self) -> dict:
-        """Sent between processes without the token index (rebuilt) and with the tokens as one string (millions
-        of small strings pickle slowly), unless a token holds the separator."""
+        """Sent between processes without the token index (rebuilt) and with its millions of small strings
+        joined into a few long ones (they pickle far faster), where no string holds the separator."""
         state = dict(self.__dict__)
         del state["row_of"]
-        if not any("\0" in t for t in self.tokens):
-            state["tokens"] = "\0".join(self.tokens)
+        state["tokens"] = _joined(self.tokens)
+        cols = state.get("_cols")
+        if cols is not None and cols.get("prev") is not None:          # built, not yet finished
+            cols = state["_cols"] = dict(cols)
+            cols["prev"], cols["next"] = _joined(cols["prev"]), _joined(cols["next"])
+            attributes = cols["attribute_tokens"]
+            lengths = np.fromiter(map(len, attributes), dtype=np.int64, count=len(attributes))
+            singles = [a[0] if len(a) == 1 else "" for a in attributes]
+            others = {int(i): attributes[i] for i in np.flatnonzero(lengths > 1)}
+            cols["attribute_tokens"] = (_joined(singles), lengths, others)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        if isinstance(self.tokens, str):
-            self.tokens = self.tokens.split("\0") if self.tokens else []
+        self.tokens = _split(self.tokens)
+        cols = getattr(self, "_cols", None)
+        if cols is not None and cols.get("prev") is not None:
+            cols["prev"], cols["next"] = _split(cols["prev"]), _split(cols["next"])
+            if isinstance(cols["attribute_tokens"], tuple):
+                singles, lengths, others = cols["attribute_tokens"]
+                singles = _split(singles)
+                cols["attribute_tokens"] = [others[i] if n > 1 else ([singles[i]] if n else [])
+                                            for i, n in enumerate(lengths.tolist())]
         self.row_of = dict(zip(self.tokens, range(len(self.tokens))))
 
     def _problem(self, row: int, message: str) -> None:
@@ -266,6 +281,24 @@ class AnnotationIndex(Mapping):
 
     def __len__(self) -> int:
         return len(self._table)
+
+
+_SEPARATOR = "\0"
+
+
+def _joined(strings: list) -> "tuple[str, int] | list":
+    """A list of strings as (one string, count) when none holds the separator; else the list itself."""
+    if not isinstance(strings, list):
+        return strings
+    text = _SEPARATOR.join(strings)
+    return (text, len(strings)) if text.count(_SEPARATOR) == max(len(strings) - 1, 0) else strings
+
+
+def _split(packed: "tuple[str, int] | list") -> list:
+    if isinstance(packed, tuple):
+        text, count = packed
+        return text.split(_SEPARATOR) if count else []
+    return packed
 
 
 def _as_dict(record) -> dict:

@@ -157,20 +157,13 @@ class NuScenesTables:
         with multiprocessing.get_context("fork").Pool(2, initializer=die_with_parent,
                                                       initargs=(os.getpid(),)) as pool:
             _SCANNING = None
-            annotations = pool.apply_async(_annotation_task)        # the whole table, in one process
+            annotations = _submit(pool, self.path_of("sample_annotation"), "sample_annotation", 2)
             sd = self._joined(_submit(pool, self.path_of("sample_data"), "sample_data", 4), "sample_data", strict)
             ego_jobs = None
             if isinstance(sd, Scan):
                 needed = frozenset(r["ego_pose_token"] for r in sd.kept) if not self.sweeps else None
                 ego_jobs = _submit(pool, self.path_of("ego_pose"), "ego_pose", 2, needed)
-            try:
-                table, bad, problems = annotations.get()
-            except (DatasetError, JSONFileError):        # read again here: the error of a sequential load
-                self._apply_annotations(scan(self._specs(strict)["sample_annotation"]), strict)
-            else:
-                self._install_annotations(table)
-                self.bad["sample_annotation"] = bad
-                self.sample_problems.update(problems)
+            self._apply_annotations(_raised(self._joined(annotations, "sample_annotation", strict)), strict)
             self._apply_records("sample_data", _raised(sd), strict)
             ego = self._joined(ego_jobs, "ego_pose", strict, self._needed_poses())
             self._apply_records("ego_pose", _raised(ego), strict)
@@ -372,14 +365,6 @@ def _scan_task(name: str, byte_range: tuple[int, int] | None, needed: frozenset[
     """In a forked process: one pass over a range of the table (``_SCANNING`` was set before the fork)."""
     tables, strict = _SCANNING
     return scan(tables._specs(strict, needed)[name], byte_range)
-
-
-def _annotation_task() -> tuple[AnnotationTable, dict[str, str], dict[str, list[str]]]:
-    """In a forked process: the annotation table loaded whole, its set-aside records and what they charge."""
-    tables, strict = _SCANNING
-    tables.sample_problems = {}
-    tables._apply_annotations(scan(tables._specs(strict)["sample_annotation"]), strict)
-    return tables.annotations, tables.bad["sample_annotation"], tables.sample_problems
 
 
 def _int64(hashes: array) -> np.ndarray:
