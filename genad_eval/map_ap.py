@@ -400,13 +400,11 @@ def resample_groups(groups: Sequence[Sequence[np.ndarray]], n: int, select: np.n
     rows = np.zeros((n_groups, int(group_points.max()) + 1))
     rows[group_of_point, local + 1] = seg
     cum = np.cumsum(rows, axis=1)[group_of_point, local]
-    # lengths: its bincount of the segments, i.e. their sequential sum per polyline, one row per polyline
-    width = max(int(counts.max()) - 1, 1)
-    segs = np.zeros((n_lines, width))
-    within = np.arange(total) - starts[line_of_point]
-    real = within < counts[line_of_point] - 1
-    segs[line_of_point[real], within[real]] = seg[real]
-    lengths = np.cumsum(segs, axis=1)[:, -1]
+    # lengths: its bincount of the segments, i.e. their sequential sum per polyline (0.0 + s0 + s1 + ...)
+    lengths = np.zeros(n_lines)
+    for i in range(int(counts.max()) - 1):
+        longer = np.flatnonzero(counts - 1 > i)
+        lengths[longer] += seg[starts[longer] + i]
     # base: concatenate([0], cumsum(lengths + 1)[:-1]) per group
     index_in_group = np.arange(n_lines) - np.repeat(np.concatenate([[0], np.cumsum(per_group)[:-1]]), per_group)
     shifted = np.zeros((n_groups, int(per_group.max()) + 1))
