@@ -108,11 +108,13 @@ def load_ground_truth(shards_path, split: str | None = "val") -> dict[str, Sampl
     shards = Shards.open(shards_path)
     # A scene belongs to one split, so the future keyframes of a row are rows of the same split.
     rows = {kf.sample_token: kf for kf in shards.records(columns=columns, split=split, batch_size=512)}
-    return {token: _sample_gt(kf, rows) for token, kf in rows.items()}
+    # every inverse at once: the same LAPACK solve per matrix as one np.linalg.inv each, without its overhead
+    inverses = np.linalg.inv(np.array([kf.ego2global for kf in rows.values()], dtype=np.float64).reshape(-1, 4, 4))
+    strings: dict[str, tuple] = {}
+    return {token: _sample_gt(kf, rows, g2e, strings) for (token, kf), g2e in zip(rows.items(), inverses)}
 
 
-def _sample_gt(kf, rows) -> SampleGT:
-    global2ego = np.linalg.inv(kf.ego2global)
+def _sample_gt(kf, rows, global2ego: np.ndarray, strings: dict) -> SampleGT:
     futures: list[FutureBoxes | None] = []
     nxt = kf.next_sample_token
     for _ in range(6):
@@ -121,7 +123,7 @@ def _sample_gt(kf, rows) -> SampleGT:
             futures.append(None)
             nxt = ""
             continue
-        futures.append(_reframed_boxes(row, global2ego @ row.ego2global))
+        futures.append(_reframed_boxes(row, global2ego @ row.ego2global, strings))
         nxt = row.next_sample_token
     return SampleGT(
         token=kf.sample_token, scene_name=kf.scene_name, index_in_scene=int(kf.index_in_scene),
@@ -141,12 +143,18 @@ def _sample_gt(kf, rows) -> SampleGT:
         map_bevplanner_points=tuple(kf.map_bevplanner_points_m))
 
 
-def _reframed_boxes(row, current_from_future: np.ndarray) -> FutureBoxes:
-    """The boxes of a future row in the current keyframe's ego frame."""
+def _reframed_boxes(row, current_from_future: np.ndarray, strings: dict | None = None) -> FutureBoxes:
+    """The boxes of a future row in the current keyframe's ego frame. ``strings``: sample token → the row's
+    (categories, instance tokens) tuples, shared by the (up to 6) keyframes that see the row as a future."""
     r, t = current_from_future[:3, :3], current_from_future[:3, 3]
     center = np.asarray(row.box_center_m, np.float64).reshape(-1, 3) @ r.T + t
     yaw = np.asarray(row.box_yaw_rad, np.float64) + np.arctan2(r[1, 0], r[0, 0])
+    names = strings.get(row.sample_token) if strings is not None else None
+    if names is None:
+        names = (tuple(row.box_category), tuple(row.box_instance_token))
+        if strings is not None:
+            strings[row.sample_token] = names
     return FutureBoxes(center=center, size_wlh=row.box_size_wlh_m, yaw=wrap_angle(yaw),
-                       label=row.box_label, category=tuple(row.box_category), visibility=row.box_visibility,
+                       label=row.box_label, category=names[0], visibility=row.box_visibility,
                        num_lidar_pts=row.box_num_lidar_pts, num_radar_pts=row.box_num_radar_pts,
-                       instance=tuple(row.box_instance_token))
+                       instance=names[1])
