@@ -305,13 +305,15 @@ def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray,
         p, g = pred[ca], gt[cb]
         d2 = _squared_distances(p, g)
         near_g = d2.argmin(axis=2)                                        # (k, N): each p's nearest g
+        near_p = d2.argmin(axis=1)                                        # (k, M): each g's nearest p
         to_g = np.take_along_axis(d2, near_g[..., None], axis=2)[..., 0]  # = d2.min(axis=2)
-        cd = 0.5 * (np.sqrt(to_g).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1))
+        to_p = np.take_along_axis(d2, near_p[:, None, :], axis=1)[:, 0]   # = d2.min(axis=1)
+        cd = 0.5 * (np.sqrt(to_g).mean(axis=1) + np.sqrt(to_p).mean(axis=1))
         close = np.flatnonzero(cd <= cutoff)
         if len(close) == 0:
             continue
-        gated = _gate(p[close], g[close], near_g[close], d2[close].argmin(axis=1),
-                      long_p[ca[close]] & long_g[cb[close]], radius)
+        gated = _gate(p[close], g[close], near_g[close], near_p[close], long_p[ca[close]] & long_g[cb[close]],
+                      radius)
         close = close[gated]
         out_a.append(ca[close])
         out_b.append(cb[close])
