@@ -17,6 +17,7 @@ is gone) and ignore SIGINT (the parent stops them).
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -297,13 +298,14 @@ def _read_span_for_parent(span: tuple[int, int]):
     for a in arrays:
         layout.append((offset, a.dtype.str, a.shape))
         offset += -(-a.nbytes // _ALIGN) * _ALIGN
+    block = np.zeros(offset, dtype=np.uint8)             # the file's bytes, written at once (not per array)
+    for (start, _, _), a in zip(layout, arrays):
+        if a.nbytes:
+            block[start:start + a.nbytes] = np.frombuffer(memoryview(a).cast("B"), dtype=np.uint8)
     try:
         fd, path = tempfile.mkstemp(dir=folder)
         with os.fdopen(fd, "wb") as fh:
-            for (start, _, _), a in zip(layout, arrays):
-                fh.seek(start)
-                fh.write(memoryview(a).cast("B") if a.nbytes else b"")
-            fh.truncate(offset)
+            fh.write(memoryview(block))
     except OSError:                      # e.g. the memory file system is full: send the arrays themselves
         return members
     return ("shared", path, offset, layout, encoded)
@@ -333,7 +335,7 @@ def _received(result) -> list[tuple[str, _Packed | str | None]]:
 
     def array(ref: tuple) -> np.ndarray:
         start, dtype, shape = layout[ref[1]]
-        count = int(np.prod(shape, dtype=np.int64))
+        count = math.prod(shape)
         if count == 0:
             return np.empty(shape, dtype=dtype)
         return np.frombuffer(buf, dtype=dtype, count=count, offset=start).reshape(shape)
