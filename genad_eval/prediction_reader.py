@@ -44,6 +44,7 @@ _PREFIX = "genad-eval-"
 _OWNED = re.compile(re.escape(_PREFIX) + r"(\d+)-[A-Za-z0-9_]+")
 _ALIGN = 64
 _PR_SET_PDEATHSIG = 1
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3        # glibc's mallopt parameters
 
 
 class Read(NamedTuple):
@@ -230,7 +231,13 @@ def _worker_started(parent: int) -> None:
     if sys.platform.startswith("linux"):
         import ctypes
         try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+            # memory freed after a sample (its texts are ≈ 0.6 MB each, its parsed values more) kept for the
+            # next one instead of being given back to the system and faulted in again: measured ≈ 30 % less
+            # system time of a reading worker (≈ 0.2 ms per val-sized sample)
+            libc.mallopt(_M_MMAP_THRESHOLD, 64 << 20)
+            libc.mallopt(_M_TRIM_THRESHOLD, 512 << 20)
         except (OSError, AttributeError):
             pass
     if os.getppid() != parent:          # the parent died before the prctl took effect
