@@ -4,8 +4,9 @@ Predictions: for every sample 300 agents (the evaluable ground truth boxes, nois
 6 modes, 100 map elements (the noised ground truth map plus random polylines of 20 points), and a plan. The
 file is written sample by sample (it never is in memory as Python objects), at full float64 precision or
 rounded to millimetres (``--decimals 3``). Target (issue 10): ≤ 24 s on 2 cores for a val-sized file with every
-protocol, reading and validating the file included (measured so far: ≈ 75 CPU-s in all, so ≥ 38 s on 2 cores;
-benchmarks/README.md).
+protocol, reading and validating the file included (measured: ≈ 65 CPU-s in all, 33–35 s on 2 idle cores;
+benchmarks/README.md). With ``--predictions`` and the stored map the ground truth is loaded while the workers read,
+as ``genad-eval score`` does.
 
     genad-data synth val/ --scenes 150 --version v1.0-trainval --no-images --workers 2     # 6000 keyframes
     genad-data convert val/ val_shards/ --version v1.0-trainval --no-images --workers 2
@@ -13,7 +14,7 @@ benchmarks/README.md).
     python benchmarks/bench_eval.py --gt val_shards/ --split all --decimals 3 --keep p.json   # mm, kept
     python benchmarks/bench_eval.py --gt val_shards/ --split all --predictions p.json         # reuse a file
 
-``--workers`` (default 2) is passed to the reader and to map AP, as ``genad-eval score --workers``.
+``--workers`` (default 2) is passed to the reader and to the scoring, as ``genad-eval score --workers``.
 
 ``--map-density N`` makes the ground-truth map nuScenes-dense, in memory only (the shards are unchanged): the
 synthetic world's map on VAD's 30 m × 60 m evaluation patch (``map_lidar_*``, what map AP scores against) has
@@ -199,7 +200,7 @@ def main() -> None:
     parser.add_argument("--split", default="val")
     parser.add_argument("--agents", type=int, default=300)
     parser.add_argument("--map-elements", type=int, default=100)
-    parser.add_argument("--workers", type=int, default=2, help="processes for loading and map AP")
+    parser.add_argument("--workers", type=int, default=2, help="processes for reading and scoring")
     parser.add_argument("--samples", type=int, default=None, help="predict only the first N samples (the rest missing)")
     parser.add_argument("--decimals", type=int, default=None, help="round the numbers (3: millimetres); default full precision")
     parser.add_argument("--keep", type=Path, default=None, help="write the predictions here (kept) instead of a temp folder")
