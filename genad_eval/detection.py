@@ -176,8 +176,9 @@ def compute_detection(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]],
     frame)`` where the caller has it."""
     gt, pred = _evaluated_boxes(pairs, frame, settings, shared)
 
-    # processing order: descending (score, index), the devkit's reversed sort
-    order = np.lexsort((pred["index"], pred["score"]))[::-1]
+    # processing order: descending (score, index), the devkit's reversed sort ("index" increases: a stable sort
+    # by score is the lexicographic sort by (score, index))
+    order = np.argsort(pred["score"], kind="stable")[::-1]
     rank = np.empty(len(order), np.int64)
     rank[order] = np.arange(len(order))
     ths = tuple(float(t) for t in settings.dist_ths)
@@ -190,9 +191,10 @@ def compute_detection(pairs: Sequence[tuple[SampleGT, AgentPredictions | None]],
     ap: dict[str, dict[str, float]] = {}
     tp_per_class: dict[str, dict[str, float]] = {}
     counts = {"gt": {}, "pred": {}}
+    label_in_order = pred["label"][order]
     for c, cls in enumerate(DETECTION_CLASSES):
         npos = int(np.count_nonzero(gt["label"] == c))
-        idx = order[pred["label"][order] == c]
+        idx = order[label_in_order == c]
         counts["gt"][cls], counts["pred"][cls] = npos, len(idx)
         ap[cls] = {}
         for t, th in enumerate(ths):
