@@ -66,7 +66,6 @@ import shapely
 
 from genad_data.classes import MAP_CLASSES
 from genad_data.frames import lidar_ground2ego_ground
-from genad_data.polylines import resample_polylines
 from genad_eval.ground_truth import SampleGT
 from genad_eval.prediction_reader import worker_pool
 from genad_eval.predictions import MapPredictions
