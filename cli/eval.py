@@ -31,7 +31,7 @@ def main() -> None:
                    "step per sample, for debugging).")
 @click.option("--allow-partial", is_flag=True, help="Score the samples present and report how many are missing.")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
-              help="Processes reading predictions.json and computing map AP [default: the CPU count, at most 8].")
+              help="Processes reading predictions.json and scoring the sections [default: the CPU count, at most 8].")
 def score(predictions: Path, gt_path: Path | None, split: str, protocol: str, json_path: Path | None,
           md_path: Path | None, plots_dir: Path | None, pdms_samples_path: Path | None, allow_partial: bool,
           workers: int) -> None:
