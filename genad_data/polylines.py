@@ -41,11 +41,19 @@ def resample_polylines(polylines, n: int = VAD_NUM_POINTS) -> np.ndarray:
     axis = cum - cum[starts][np.repeat(np.arange(len(arrays)), counts)] + np.repeat(base, counts)
     targets = base[:, None] + np.linspace(0.0, 1.0, n)[None, :] * lengths[:, None]       # (L, n)
     idx = np.searchsorted(axis, targets, side="right") - 1
+    return interpolate_at(pts, axis, targets, idx, starts, counts)
+
+
+def interpolate_at(pts: np.ndarray, axis: np.ndarray, targets: np.ndarray, idx: np.ndarray, starts: np.ndarray,
+                   counts: np.ndarray) -> np.ndarray:
+    """(L, n, 2) points at arc lengths ``targets`` (L, n) of L polylines stored one after another in ``pts``
+    (P, 2) with cumulative arc lengths ``axis`` (P,), each starting at ``starts`` with ``counts`` vertices;
+    ``idx`` (L, n): the vertex at or before each target (clipped here to the polyline's own segments).
+    Linear interpolation between a vertex and the next (zero-length segments give the vertex)."""
     lo = starts[:, None]
     hi = (starts + counts - 2)[:, None]
     idx = np.clip(idx, lo, np.maximum(hi, lo))
     nxt = np.minimum(idx + 1, (starts + counts - 1)[:, None])
     span = axis[nxt] - axis[idx]
     frac = np.where(span > 0.0, (targets - axis[idx]) / np.where(span > 0.0, span, 1.0), 0.0)
-    out = pts[idx] + (pts[nxt] - pts[idx]) * np.clip(frac, 0.0, 1.0)[..., None]
-    return out
+    return pts[idx] + (pts[nxt] - pts[idx]) * np.clip(frac, 0.0, 1.0)[..., None]

@@ -66,6 +66,7 @@ import shapely
 
 from genad_data.classes import MAP_CLASSES
 from genad_data.frames import lidar_ground2ego_ground
+from genad_data.polylines import interpolate_at
 from genad_eval.ground_truth import SampleGT
 from genad_eval.prediction_reader import worker_pool
 from genad_eval.predictions import MapPredictions
@@ -425,13 +426,7 @@ def resample_groups(groups: Sequence[Sequence[np.ndarray]], n: int, select: np.n
         last_line = first_line + per_group[g]
         idx[first_line:last_line] = np.searchsorted(axis[a:b], targets[first_line:last_line], side="right") - 1 + a
         first_line = last_line
-    lo = starts[:, None]
-    hi = (starts + counts - 2)[:, None]
-    idx = np.clip(idx, lo, np.maximum(hi, lo))
-    nxt = np.minimum(idx + 1, (starts + counts - 1)[:, None])
-    span = axis[nxt] - axis[idx]
-    frac = np.where(span > 0.0, (targets - axis[idx]) / np.where(span > 0.0, span, 1.0), 0.0)
-    return pts[idx] + (pts[nxt] - pts[idx]) * np.clip(frac, 0.0, 1.0)[..., None]
+    return interpolate_at(pts, axis, targets, idx, starts, counts)
 
 
 # ------------------------------------------------------------------------------------------------ scoring
