@@ -157,8 +157,10 @@ class NuScenesTables:
         with multiprocessing.get_context("fork").Pool(2, initializer=die_with_parent,
                                                       initargs=(os.getpid(),)) as pool:
             _SCANNING = None
+            # sample_data first: the ego poses it names are read while the annotations are still being read
+            sd_jobs = _submit(pool, self.path_of("sample_data"), "sample_data", 4)
             annotations = _submit(pool, self.path_of("sample_annotation"), "sample_annotation", 2)
-            sd = self._joined(_submit(pool, self.path_of("sample_data"), "sample_data", 4), "sample_data", strict)
+            sd = self._joined(sd_jobs, "sample_data", strict)
             ego_jobs = None
             if isinstance(sd, Scan):
                 needed = frozenset(r["ego_pose_token"] for r in sd.kept) if not self.sweeps else None
