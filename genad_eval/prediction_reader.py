@@ -21,10 +21,11 @@ import math
 import os
 import re
 import signal
-import sys
 from typing import Callable, NamedTuple
 
 import numpy as np
+
+from genad_data.worker_processes import worker_pool as shared_worker_pool
 
 from genad_eval.prediction_format import (
     PredictionError,
@@ -43,8 +44,6 @@ _SHARED_MEMORY = "/dev/shm"
 _PREFIX = "genad-eval-"
 _OWNED = re.compile(re.escape(_PREFIX) + r"(\d+)-[A-Za-z0-9_]+")
 _ALIGN = 64
-_PR_SET_PDEATHSIG = 1
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3        # glibc's mallopt parameters
 
 
 class Read(NamedTuple):
@@ -201,51 +200,9 @@ def _exit_on_signal(signum: int, frame) -> None:
 
 
 def worker_pool(processes: int):
-    """A pool of ``processes`` forked workers that die with this process (``_worker_started``). SIGTERM and
-    SIGHUP are blocked in this thread while the workers are forked, so a worker is born with them blocked and
-    its initializer unblocks them once it has reset their handlers: a signal that reaches a worker that early
-    (``pool.terminate()`` sends SIGTERM) waits until then and ends it, where it would otherwise be lost in the
-    fork (Python drops the signals that arrive before the child has set itself up) or run this process's
-    handler there, and ``terminate()`` would wait for that worker forever. Here they wait until the pool
-    exists."""
-    import multiprocessing
-
-    blocked = {signal.SIGTERM, signal.SIGHUP}
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, blocked) if hasattr(signal, "pthread_sigmask") else None
-    try:
-        return multiprocessing.get_context("fork").Pool(processes, initializer=_worker_started,
-                                                        initargs=(os.getpid(),))
-    finally:
-        if previous is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
-def _worker_started(parent: int) -> None:
-    """Pool initializer: die with the parent (Linux), leave SIGINT to it, take SIGTERM's default (the pool
-    stops its workers with it)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, signal.SIG_DFL)
-    if hasattr(signal, "pthread_sigmask"):          # blocked while forked (worker_pool): a pending one ends us now
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGHUP})
-    if sys.platform.startswith("linux"):
-        import ctypes
-        try:
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-            # memory freed after a sample (its texts are ≈ 0.6 MB each, its parsed values more) kept for the
-            # next one instead of being given back to the system and faulted in again: measured ≈ 30 % less
-            # system time of a reading worker (≈ 0.2 ms per val-sized sample)
-            libc.mallopt(_M_MMAP_THRESHOLD, 64 << 20)
-            libc.mallopt(_M_TRIM_THRESHOLD, 512 << 20)
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:          # the parent died before the prctl took effect
-        os._exit(1)
-
-
-#: The initializer of every evaluator worker pool (``initargs=(os.getpid(),)``; ``worker_pool`` uses it).
-die_with_parent = _worker_started
+    """A pool of ``processes`` forked workers that die with this process and keep freed memory for their next
+    sample (``genad_data.worker_processes.worker_pool``)."""
+    return shared_worker_pool(processes, keep_freed_memory=True)
 
 
 def _alive(pid: int) -> bool:

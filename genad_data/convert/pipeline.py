@@ -19,7 +19,6 @@ import gc
 import errno
 import hashlib
 import json
-import multiprocessing
 import os
 import re
 import secrets
@@ -49,7 +48,7 @@ from genad_data.nuscenes.tables import DatasetError, NuScenesTables
 from genad_data.progress import progress_bar
 from genad_data.shards.reader import MANIFEST, ShardError, file_sha256, footer_sha256
 from genad_data.shards.schema import SCHEMA, SCHEMA_VERSION
-from genad_data.worker_processes import die_with_parent
+from genad_data.worker_processes import worker_pool
 
 MANIFEST_FORMAT = "genad.shards"
 #: A shard being written: ``shard-NNNNN.parquet.<run id>.partial``. A run removes its own; ``resume`` also
@@ -349,8 +348,7 @@ def _convert_into(cfg: ConvertConfig, tables: NuScenesTables, splits: dict[str, 
     bar = progress_bar(len(todo), progress, "shard", "convert")
     try:
         if cfg.workers > 1 and len(todo) > 1:
-            ctx = multiprocessing.get_context("fork")
-            with ctx.Pool(min(cfg.workers, len(todo)), initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+            with worker_pool(min(cfg.workers, len(todo))) as pool:
                 for result in pool.imap_unordered(_convert_shard, todo):
                     _record(manifest, _add_cpu(phases, result))
                     _write_manifest(build, manifest)

@@ -142,13 +142,10 @@ class AnnotationTable(Sequence):
                 self._problem(int(i), field_problem(self.path, {"token": self.tokens[i]}, name,
                                                     f"must be a non-negative integer, got {int(values[i])}"))
             cols[name] = None
-        for name, size, _ in _VECTORS:
-            parts = cols[name]
-            setattr(self, f"{name}_col", np.concatenate(parts) if parts else np.zeros((0, size)))
-            cols[name] = None
         self.translation_m, self.size_wlh_m, self.rotation_wxyz = (
-            self.translation_col, self.size_col, self.rotation_col)
-        del self.translation_col, self.size_col, self.rotation_col
+            np.concatenate(cols[name]) if cols[name] else np.zeros((0, size)) for name, size, _ in _VECTORS)
+        for name, _, _ in _VECTORS:
+            cols[name] = None
         self.visibility_token = cols.pop("visibility_token")
         self.sample_token = cols.pop("sample_token")
         self.instance_token = cols.pop("instance_token")

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import gc
 import multiprocessing
-import os
 from array import array
 from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from genad_data.nuscenes.json_chunks import JSONFileError, NotSplittable, iter_r
 from genad_data.nuscenes.record_checks import check_records
 from genad_data.nuscenes.schema import FOREIGN_KEYS, SKIPPABLE_TABLES, TABLES
 from genad_data.nuscenes.table_scan import HASHED_REFS, Scan, ScanSpec, dangling, keyframes_of, named_in, scan
-from genad_data.worker_processes import die_with_parent
+from genad_data.worker_processes import worker_pool
 
 #: Tables read a block at a time and kept compactly: the real trainval has ~2.6 M sample_data and ego_pose
 #: records (most of them sweeps, which no shard column reads) and ~1.2 M annotations.
@@ -154,8 +153,7 @@ class NuScenesTables:
             return
         global _SCANNING
         _SCANNING = (self, strict)
-        with multiprocessing.get_context("fork").Pool(2, initializer=die_with_parent,
-                                                      initargs=(os.getpid(),)) as pool:
+        with worker_pool(2) as pool:
             _SCANNING = None
             # sample_data first: the ego poses it names are read while the annotations are still being read
             sd_jobs = _submit(pool, self.path_of("sample_data"), "sample_data", 4)
