@@ -25,6 +25,10 @@ origin) by 3.5 m, 7 m, ..., each clipped to the patch. N = 25 is our estimate of
 per-sample count was found: a 60 m × 30 m patch of a 2–4-lane road with its crossings typically shows 10–15
 dividers, 2–3 crossings and 6–10 boundary pieces). The predictions are then made from that denser map as
 usual (its elements noised, topped up with random ones to ``--map-elements``), and map AP is scored against it.
+``--with-pdms`` adds the simulation-based planning score (protocol ``pdms``, docs/pdms.md): its scenes are read
+from the shards after the predictions (as ``genad-eval score --protocol all`` does), timed on a line of their
+own, and the protocol is scored in the main process after the other sections; its row in the table gives its
+time and its stages (scenes stacked, agent replay, reference planner, plan simulation, metrics).
 ``--json FILE`` writes the report (what ``genad-eval score --json`` writes, without its formatting) to compare
 numbers between versions of the evaluator.
 """
@@ -208,6 +212,8 @@ def main() -> None:
     parser.add_argument("--map-density", type=int, default=None, metavar="N",
                         help="GT map elements per sample on VAD's patch, in memory (module docstring; 25: nuScenes-like)")
     parser.add_argument("--json", type=Path, default=None, help="write the report here (to compare numbers)")
+    parser.add_argument("--with-pdms", action="store_true",
+                        help="also the pdms protocol (its scenes read from the shards; its own row)")
     args = parser.parse_args()
 
     from genad_data.shards.reader import Shards
@@ -255,22 +261,40 @@ def main() -> None:
           f"{' with the ground truth' if overlap else ''}, {os.cpu_count()} CPUs, {args.workers} workers; peak RSS "
           f"{rss_load[0]:.2f} GiB main (before loading {rss_before:.2f}), {rss_load[1]:.2f} GiB largest worker; "
           f"load average {os.getloadavg()[0]:.1f})")
+    protocols, scenes, scenes_s, scenes_cpu = list(PROTOCOLS), None, 0.0, 0.0
+    if args.with_pdms:
+        from genad_eval.pdms.shard_scenes import load_pdms_scenes
+        from genad_eval.score import PDMS
+
+        t0, cpu0 = time.perf_counter(), _cpu_s()
+        scenes = load_pdms_scenes(args.gt, args.split)
+        scenes_s, scenes_cpu = time.perf_counter() - t0, _cpu_s() - cpu0
+        protocols.append(PDMS)
+        print(f"pdms scenes      {scenes_s:8.1f} s   ({len(scenes)} scenes from the shards' pdms_* columns, "
+              f"{scenes_cpu:.1f} CPU-s)")
     t0, cpu0 = time.perf_counter(), _cpu_s()
-    report = score(predictions, gt, list(PROTOCOLS), info, workers=args.workers)
+    report = score(predictions, gt, protocols, info, workers=args.workers, pdms_scenes=scenes)
     scoring, scoring_cpu = time.perf_counter() - t0, _cpu_s() - cpu0
     seconds = report["meta"]["seconds"]
     sections = ("planning", "motion", "detection", "map")
     print(f"{'protocol':12s}" + "".join(f"{s:>12s}" for s in sections))
     for name, secs in seconds.items():
+        if args.with_pdms and name == PDMS:
+            stages = ", ".join(f"{k} {v:.2f}" for k, v in secs.items())
+            res = report[PDMS]["pdms"]
+            print(f"{name:12s}{sum(secs.values()):12.2f} s in all ({stages}; {res['valid_samples']} of "
+                  f"{res['samples']} samples scored, PDMS {res['pdms']:.3f})")
+            continue
         print(f"{name:12s}" + "".join(f"{secs.get(s, 0.0):12.2f}" for s in sections))
     if args.json:
         args.json.write_text(json.dumps(report, default=lambda x: x.tolist() if hasattr(x, "tolist") else str(x),
                                         sort_keys=True))
     rss_end = _peak_rss_gib()
     first = "shard tokens" if overlap else "tokens + ground truth"
-    print(f"{first} {gt_s:.1f} s + load+validate {load_s:.1f} s + scoring {scoring:.1f} s ({scoring_cpu:.1f} "
-          f"CPU-s) = total {gt_s + load_s + scoring:.1f} s, "
-          f"{load_cpu + scoring_cpu + (0.0 if overlap else loaded['cpu']):.1f} CPU-s after the tokens "
+    pdms_part = f" + pdms scenes {scenes_s:.1f} s" if args.with_pdms else ""
+    print(f"{first} {gt_s:.1f} s + load+validate {load_s:.1f} s{pdms_part} + scoring {scoring:.1f} s "
+          f"({scoring_cpu:.1f} CPU-s) = total {gt_s + load_s + scenes_s + scoring:.1f} s, "
+          f"{load_cpu + scenes_cpu + scoring_cpu + (0.0 if overlap else loaded['cpu']):.1f} CPU-s after the tokens "
           f"(sections with the same settings are computed once); "
           f"peak RSS {rss_end[0]:.2f} GiB main, {rss_end[1]:.2f} GiB largest worker; load average "
           f"{os.getloadavg()[0]:.1f} (other work on the machine slows every number)")

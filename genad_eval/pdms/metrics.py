@@ -70,7 +70,7 @@ def no_at_fault_collisions(batch: SceneBatch, states: SimStates, obs: Observatio
                            corners: np.ndarray, off: np.ndarray, settings: PdmsSettings) -> Metric:
     """NC (S, J) ∈ {0, 0.5, 1} (pdms.md §7.1). A pair's first contact decides it: not at fault puts the object
     on the ignore list for good, at fault sets the multiplier (0 agents, 0.5 static objects)."""
-    sc, ego = settings.scoring, settings.ego
+    sc = settings.scoring
     shape = states.x.shape[:2]
     nc = np.ones(shape)
     step = np.full(shape, -1)

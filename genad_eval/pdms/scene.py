@@ -16,7 +16,9 @@ What a converter fills (docs/pdms.md, "What the shards need"):
   drive on), the lane and lane-connector polygons with an on-route flag each,
   the union of the intersection polygons (``road_segment`` with ``is_intersection``), and the route
   centreline (a polyline through the lanes the logged ego path follows, starting behind the ego and reaching
-  ≥ 75 m ahead), all clipped to a 100 m half-width square around the ego.
+  ≥ 75 m ahead, the reference planner's leader corridor of 15 m/s × 5 s; the shards' runs from 20 m behind to
+  120 m ahead, fewer where the lanes end), the map clipped to the shards' ego-frame patch x ∈ [−30, 90] m,
+  y ∈ [−60, 60] m (NAVSIM: a 100 m half-width square).
 """
 from __future__ import annotations
 
@@ -47,8 +49,8 @@ def _arr(x, shape_tail: tuple[int, ...], dtype=np.float64) -> np.ndarray:
 class PdmsScene:
     """Everything one sample's PDMS needs, in the current keyframe's ego frame (see the module docstring).
 
-    ``ego_yaw_rate_radps`` is recorded but does not enter v1's score: NAVSIM starts the simulation with a yaw
-    rate and steering angle of 0.
+    ``ego_yaw_rate_radps`` sets the initial steering angle, atan(wheelbase · yaw rate / speed) above 0.5 m/s
+    (``TrackerParams.initial_steering_from_yaw_rate``; NAVSIM starts with a steering angle of 0).
     """
 
     token: str

@@ -24,7 +24,10 @@ from genad_eval.pdms.geometry import wrap_angle
 @dataclass(frozen=True)
 class InitialState:
     """The current ego state (B,) per trajectory: rear-axle pose, body-frame velocity (m/s) and acceleration
-    (m/s²). Steering, steering rate, yaw rate and yaw acceleration start at 0, as in NAVSIM."""
+    (m/s²), and optionally the real yaw rate (rad/s). Without it (or with
+    ``TrackerParams.initial_steering_from_yaw_rate`` off) the steering angle and yaw rate start at 0, as in
+    NAVSIM; with it the steering starts at atan(wheelbase · yaw rate / speed) above 0.5 m/s (clipped to the
+    steering limit). Steering rate and yaw acceleration start at 0."""
 
     x: np.ndarray
     y: np.ndarray
