@@ -1,10 +1,10 @@
 """The parallel (chunked) reader of ``predictions.json``.
 
 ``results`` is cut into its members by scanning the bytes (genad_eval.json_members); byte ranges of the file go
-to ``workers`` forked processes, which parse and validate each member on its own (genad_eval.prediction_skeleton
-for the usual text, genad_eval.prediction_format for anything else; so no process ever holds the whole file as
-Python objects) and send back only compact arrays, through a file in
-shared memory (``/dev/shm``) that the parent maps, or pickled where there is none. ``read_chunked`` returns None
+to ``workers`` forked processes, which parse and validate each member on its own (genad_eval.compiled_reader for
+the usual text, else genad_eval.prediction_skeleton, and genad_eval.prediction_format for anything else; so no
+process ever holds the whole file as Python objects) and send back only compact arrays, through a file in shared
+memory (``/dev/shm``) that the parent maps, or pickled where there is none. ``read_chunked`` returns None
 where the file cannot be cut safely; the caller (genad_eval.predictions) then reads it whole.
 
 Nothing outlives a run: the shared-memory folder is named ``genad-eval-<pid of the reading process>-<random>``
@@ -119,9 +119,12 @@ def _run_spans(spans: list[tuple[int, int]], workers: int, evaluated_tokens: set
     import tempfile
     import threading
 
+    from genad_eval import compiled_reader
+
     global _TASK
     out: list[tuple[str, SamplePrediction | str | None]] = []
     tables = _tables()
+    compiled_reader.available()          # built or loaded here, before the workers fork (they inherit it)
     if not (workers > 1 and len(spans) > 1 and "fork" in multiprocessing.get_all_start_methods()):
         if meanwhile is not None:
             meanwhile()
@@ -324,9 +327,10 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
     """(token, ``_Packed`` or the error message; None for a token that is not evaluated) of every member whose
     key starts in the byte range ``span`` of the file of ``_TASK``; None when the range cannot be read member
     by member."""
-    from genad_eval import json_members
+    from genad_eval import compiled_reader, json_members
     from genad_eval.prediction_skeleton import packed_from_bytes
 
+    compiled = compiled_reader.packed_from_bytes if compiled_reader.available() else None
     name, evaluated = _TASK[0], _TASK[1]
     tables = _tables()
     out: list[tuple[str, _Packed | str | None]] = []
@@ -340,7 +344,10 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
                     return None
                 token, start, end = member
                 text = buf[start:end]
-                packed = packed_from_bytes(text, tables)     # the usual case: no Python objects per number
+                # the usual case: the compiled reader, else the skeleton reader (no Python objects per number)
+                packed = compiled(text, tables) if compiled is not None else None
+                if packed is None:
+                    packed = packed_from_bytes(text, tables)
                 if packed is not None:
                     del text
                     json_members.release(buf, start, end)
