@@ -66,7 +66,7 @@ import shapely
 
 from genad_data.classes import MAP_CLASSES
 from genad_data.frames import lidar_ground2ego_ground
-from genad_data.polylines import interpolate_at
+from genad_eval import map_kernels
 from genad_eval.ground_truth import SampleGT
 from genad_eval.prediction_reader import worker_pool
 from genad_eval.predictions import MapPredictions
@@ -163,18 +163,8 @@ def buffers_intersect(a: np.ndarray, b: np.ndarray, radius: float = 2.0) -> bool
 
 def _pair_chamfer(p: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact CD of pairs (k, N, 2) × (k, M, 2) and the squared distances (k, N, M)."""
-    d2 = _squared_distances(p, g)
+    d2 = map_kernels.squared_distances(p, g)
     return 0.5 * (np.sqrt(d2.min(axis=2)).mean(axis=1) + np.sqrt(d2.min(axis=1)).mean(axis=1)), d2
-
-
-def _squared_distances(p: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """(k, N, M) squared distances (px − gx)² + (py − gy)² of pairs (k, N, 2) × (k, M, 2)."""
-    d2 = p[:, :, None, 0] - g[:, None, :, 0]
-    d2 *= d2
-    dy = p[:, :, None, 1] - g[:, None, :, 1]
-    dy *= dy
-    d2 += dy
-    return d2
 
 
 def _bbox(lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -303,11 +293,7 @@ def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray,
     for s in range(0, len(a), _PAIR_CHUNK):
         ca, cb = a[s:s + _PAIR_CHUNK], b[s:s + _PAIR_CHUNK]
         p, g = pred[ca], gt[cb]
-        d2 = _squared_distances(p, g)
-        near_g = d2.argmin(axis=2)                                        # (k, N): each p's nearest g
-        near_p = d2.argmin(axis=1)                                        # (k, M): each g's nearest p
-        to_g = np.take_along_axis(d2, near_g[..., None], axis=2)[..., 0]  # = d2.min(axis=2)
-        to_p = np.take_along_axis(d2, near_p[:, None, :], axis=1)[:, 0]   # = d2.min(axis=1)
+        near_g, to_g, near_p, to_p = map_kernels.nearest(p, g)
         cd = 0.5 * (np.sqrt(to_g).mean(axis=1) + np.sqrt(to_p).mean(axis=1))
         close = np.flatnonzero(cd <= cutoff)
         if len(close) == 0:
@@ -426,7 +412,7 @@ def resample_groups(groups: Sequence[Sequence[np.ndarray]], n: int, select: np.n
         last_line = first_line + per_group[g]
         idx[first_line:last_line] = np.searchsorted(axis[a:b], targets[first_line:last_line], side="right") - 1 + a
         first_line = last_line
-    return interpolate_at(pts, axis, targets, idx, starts, counts)
+    return map_kernels.interpolate_at(pts, axis, targets, idx, starts, counts)
 
 
 # ------------------------------------------------------------------------------------------------ scoring
