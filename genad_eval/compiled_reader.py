@@ -50,7 +50,7 @@ def available() -> bool:
         lib = c_build.library("sample_reader")
         if lib is not None:
             lib.read_sample.restype = ctypes.c_int
-            lib.read_sample.argtypes = [ctypes.c_char_p, ctypes.c_int64, ctypes.POINTER(_Out),
+            lib.read_sample.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.POINTER(_Out),
                                         ctypes.POINTER(_Vocab), ctypes.POINTER(_Vocab), ctypes.POINTER(_Vocab)]
         _LIBRARY = lib
     return _LIBRARY is not None
@@ -103,13 +103,24 @@ def _scratch(size: int, tables: _Tables) -> _Scratch:
 def packed_from_bytes(text: bytes, tables: _Tables) -> _Packed | None:
     """The ``_Packed`` arrays of one sample's entry (its JSON text, bytes), or None where the other routes must
     decide (module docstring)."""
-    if not available() or type(text) is not bytes:
+    return packed_from_buffer(text, 0, len(text), tables) if type(text) is bytes else None
+
+
+def packed_from_buffer(buf, start: int, end: int, tables: _Tables) -> _Packed | None:
+    """``packed_from_bytes`` of the bytes [``start``, ``end``) of ``buf`` (bytes or a memory map: read in place,
+    not copied)."""
+    if not available() or not 0 <= start <= end:
         return None
-    s = _scratch(len(text), tables)
+    view = np.frombuffer(buf, dtype=np.uint8)
+    if end > len(view):
+        return None
+    s = _scratch(end - start, tables)
     o, a = s.out, s.arrays
     labels, attributes, map_labels = (v for v, _ in s.vocabs)
-    if not _LIBRARY.read_sample(text, len(text), ctypes.byref(o), ctypes.byref(labels), ctypes.byref(attributes),
-                                ctypes.byref(map_labels)):
+    ok = _LIBRARY.read_sample(view.ctypes.data + start, end - start, ctypes.byref(o), ctypes.byref(labels),
+                              ctypes.byref(attributes), ctypes.byref(map_labels))
+    del view
+    if not ok:
         return None
     plan = agents = elements = None
     if o.sections & 1:

@@ -56,7 +56,13 @@ def _members(buf, start: int) -> Iterator[tuple[int, int]]:
 
     Found from the ``{`` bytes (a few hundred per sample; ``find`` of one byte runs at memory speed, where a
     regular expression looking at every colon was ≈ 10 % of reading a sample): a ``{`` preceded by a colon
-    (JSON whitespace between) is an object-valued member; its key is the string before the colon."""
+    (JSON whitespace between) is an object-valued member; its key is the string before the colon. In C where
+    the library builds (genad_eval/member_scan.c: the same rule; the Python loop over the ``{`` of a sample
+    took ≈ 0.7 ms of its ≈ 3 ms)."""
+    scan = _scanner()
+    if scan is not None:
+        yield from _members_compiled(scan, buf, start)
+        return
     find = buf.find
     brace = find(b"{", start)
     while brace >= 0:
@@ -66,6 +72,44 @@ def _members(buf, start: int) -> Iterator[tuple[int, int]]:
             if j >= 33 and buf[j] == 0x22 and buf[j - 33] == 0x22 and _HEX.fullmatch(buf, j - 32, j):
                 yield j - 33, brace
         brace = find(b"{", brace + 1)
+
+
+def _scanner():
+    """``next_member`` of the compiled member scan, or None (built or loaded once per process)."""
+    if not _SCANNER:
+        import ctypes
+
+        from genad_eval import c_build
+
+        lib = c_build.library("member_scan")
+        if lib is not None:
+            lib.next_member.restype = ctypes.c_int64
+            lib.next_member.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int64,
+                                        ctypes.POINTER(ctypes.c_int64)]
+        _SCANNER.append(lib.next_member if lib is not None else None)
+    return _SCANNER[0]
+
+
+_SCANNER: list = []
+
+
+def _members_compiled(scan, buf, start: int) -> Iterator[tuple[int, int]]:
+    """``_members`` by the compiled scan. ``buf``'s address is taken (and its buffer released) before each call,
+    so that nothing keeps ``buf`` from being closed; a closed map raises ValueError instead of being read."""
+    import ctypes
+
+    import numpy as np
+
+    key = ctypes.c_int64()
+    pos = start
+    while True:
+        view = np.frombuffer(buf, dtype=np.uint8)          # ValueError once a map is closed
+        brace = scan(view.ctypes.data, len(view), start, pos, ctypes.byref(key))
+        del view
+        if brace < 0:
+            return
+        yield key.value, brace
+        pos = brace + 1
 
 
 def _members_by_colon(buf, start: int) -> Iterator[tuple[int, int]]:

@@ -330,7 +330,7 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
     from genad_eval import compiled_reader, json_members
     from genad_eval.prediction_skeleton import packed_from_bytes
 
-    compiled = compiled_reader.packed_from_bytes if compiled_reader.available() else None
+    compiled = compiled_reader.packed_from_buffer if compiled_reader.available() else None
     name, evaluated = _TASK[0], _TASK[1]
     tables = _tables()
     out: list[tuple[str, _Packed | str | None]] = []
@@ -343,9 +343,10 @@ def _read_span(span: tuple[int, int]) -> list[tuple[str, _Packed | str | None]] 
                 if member is None:
                     return None
                 token, start, end = member
-                text = buf[start:end]
-                # the usual case: the compiled reader, else the skeleton reader (no Python objects per number)
-                packed = compiled(text, tables) if compiled is not None else None
+                # the usual case: the compiled reader (the map read in place), else the skeleton reader (no
+                # Python objects per number)
+                packed = compiled(buf, start, end, tables) if compiled is not None else None
+                text = buf[start:end] if packed is None else None
                 if packed is None:
                     packed = packed_from_bytes(text, tables)
                 if packed is not None:

@@ -284,9 +284,12 @@ def test_an_error_of_meanwhile_is_raised_and_leaves_no_shared_memory(tmp_path):
     assert not list(Path(prediction_reader._SHARED_MEMORY).glob(f"genad-eval-{os.getpid()}-*"))
 
 
-def test_members_found_from_the_braces_are_those_of_every_colon():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_members_found_from_the_braces_are_those_of_every_colon(compiled, monkeypatch):
     import random
 
+    if not compiled:                                  # the Python loop (no C compiler)
+        monkeypatch.setattr(json_members, "_SCANNER", [None])
     rng = random.Random(3)
     pieces = [b"{", b"}", b":", b" ", b"\n", b"\t", b'"', b",", b"[", b"]", b"a", b"0", b"f"]
     for _ in range(3000):
