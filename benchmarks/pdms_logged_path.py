@@ -129,6 +129,9 @@ def analyse(shards: Path, split: str, settings: PdmsSettings, threshold: float, 
                "reference_offset_m": float(rp.lateral_offsets_m[choice // n_f]),
                "reference_target_mps": float(target[i] * rp.speed_limit_fractions[choice % n_f]),
                "log_stops": bool(np.isfinite(batch.log_stop_xy[i]).all()),
+               # the last keyframe (s) at rest before the log leaves its rest (the virtual stop's release), or None
+               "log_stop_until_s": (float(batch.log_stop_until_s[i]) if np.isfinite(batch.log_stop_until_s[i])
+                                    else None),
                "untracked_nc": float(m_raw.nc.value[i, 0]), "untracked_dac": float(m_raw.dac.value[i, 0]),
                "untracked_ttc": float(m_raw.ttc.value[i, 0]), "tracking_error_m": float(tracking_m[i]),
                "max_yaw_rate_radps": float(np.abs(res.plan_states.yaw_rate[i]).max()),

@@ -152,7 +152,13 @@ class ReferenceParams:
     #: step slower than ``log_stop_speed_mps``), the reference stops there too, as PDM-Closed stops at a red
     #: light (a static virtual leader; ``PdmsScene.log_stop_xy``). False: never stop (NAVSIM without lights)
     stop_where_the_log_stops: bool = True
+    #: m/s: a keyframe step (0.5 s) slower than this is the log at rest; a later step at least this fast is
+    #: the log leaving the rest
     log_stop_speed_mps: float = 0.5
+    #: the virtual light turns green where the log leaves its rest within the horizon: the stop holds until
+    #: ``PdmsScene.log_stop_until_s`` (the last keyframe still at rest, s) and the reference may drive on from
+    #: the next leader update (≤ leader_update_steps × dt later). False: it holds for the whole horizon
+    release_when_the_log_leaves: bool = True
 
 
 @dataclass(frozen=True)

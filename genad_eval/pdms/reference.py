@@ -8,7 +8,11 @@ future), with EP normalised among the 15; the best PDMS wins (first on ties). It
 reference trajectory that ``score.py`` scores against the logged future beside the plan. nuScenes has no
 traffic-light states; instead, where the logged ego comes to rest within the horizon the proposals stop at the
 same place (a static virtual leader), as PDM-Closed stops at a red light: the log shows where the road was
-closed (``ReferenceParams.stop_where_the_log_stops``; NAVSIM has the light states instead).
+closed (``ReferenceParams.stop_where_the_log_stops``; NAVSIM has the light states instead). Where the log
+leaves that rest again within the horizon, the light turns green then: the leader is there up to the last
+keyframe at which the log is still at rest and gone from the next leader update on
+(``ReferenceParams.release_when_the_log_leaves``, ``PdmsScene.log_stop_until_s``): the log's departure is the
+only evidence of when the road opened, and the reference never passes the rest before the log could have.
 
 genad's simplifications, stated:
 
@@ -98,14 +102,18 @@ def reference_planner(batch: SceneBatch, settings: PdmsSettings = PdmsSettings()
     static = take(batch.agent_is_static)
     v_lead_a = np.where(static, 0.0, v_s)
     corridor_end = s0[:, None] + target.max(1, keepdims=True) * rp.corridor_horizon_s     # (S, 1)
-    # the virtual leader where the log stops: its rear min_gap ahead of the ego's front at the log's rest
+    # the virtual leader where the log stops: its rear min_gap ahead of the ego's front at the log's rest,
+    # there up to the last step at rest (the light turns green where the log leaves)
     stop_lead = np.full(s_n, np.inf)
+    hold_steps = np.full(s_n, np.inf)
     if rp.stop_where_the_log_stops:
         stops = np.isfinite(batch.log_stop_xy).all(axis=1) & paths.valid
         if stops.any():
             xy = np.where(stops[:, None], batch.log_stop_xy, 0.0)
             s_rest = paths.project(xy[:, :1], xy[:, 1:])[:, 0]
             stop_lead = np.where(stops, s_rest + ego.front_length_m + rp.min_gap_m, np.inf)
+        if rp.release_when_the_log_leaves:
+            hold_steps = np.floor(batch.log_stop_until_s / dt + 1e-9)       # inf: the log stays at rest
     # IDM rollouts, (S, 15)
     s = np.repeat(s0[:, None], n_p, 1)
     v = np.repeat(np.maximum(batch.ego_vx, 0.0)[:, None], n_p, 1)
@@ -128,6 +136,7 @@ def reference_planner(batch: SceneBatch, settings: PdmsSettings = PdmsSettings()
             g = np.take_along_axis(gap, best[..., None], -1)[..., 0]
             lv = np.take_along_axis(np.broadcast_to(v_lead_a[:, None], gap.shape), best[..., None], -1)[..., 0]
             g_stop = np.maximum(stop_lead[:, None] - (s + ego.front_length_m), 0.0)        # (S, 15), inf: none
+            g_stop = np.where((n <= hold_steps)[:, None], g_stop, np.inf)
             by_stop = g_stop < g
             g, lv = np.where(by_stop, g_stop, g), np.where(by_stop, 0.0, lv)
             has = np.isfinite(g)

@@ -71,6 +71,9 @@ class PdmsScene:
     #: (2,) where the logged ego (rear axle) comes to rest within the horizon, NaN if it does not: the
     #: reference planner stops there (ReferenceParams.stop_where_the_log_stops)
     log_stop_xy: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    #: s: the last keyframe time at which the log is still at rest there, inf if it stays to the horizon's end:
+    #: the stop holds until then (ReferenceParams.release_when_the_log_leaves)
+    log_stop_until_s: float = float("inf")
 
     def __post_init__(self) -> None:
         a, k = np.shape(self.agent_present)[:2] if np.ndim(self.agent_present) == 2 else (0, 0)
@@ -121,6 +124,7 @@ class SceneBatch:
     centrelines: np.ndarray                   # (S,) LineStrings (None where fewer than 2 distinct points)
     speed_limit: np.ndarray                   # (S,) m/s, NaN unknown
     log_stop_xy: np.ndarray                   # (S, 2) m, NaN where the log does not stop
+    log_stop_until_s: np.ndarray              # (S,) s, inf where the log stays at rest
     route_lanes: np.ndarray                   # (S,) union of the on-route lanes
 
     @property
@@ -184,4 +188,5 @@ class SceneBatch:
             drivable=drivable, intersections=inter, lanes=lanes_arr, lane_scene=lane_scene_arr,
             lane_on_route=on_route_arr, lane_bounds=bounds, centrelines=cl_arr,
             speed_limit=np.array([sc.speed_limit_mps for sc in scenes], float), route_lanes=route,
-            log_stop_xy=np.array([np.asarray(sc.log_stop_xy, float).reshape(2) for sc in scenes]).reshape(s, 2))
+            log_stop_xy=np.array([np.asarray(sc.log_stop_xy, float).reshape(2) for sc in scenes]).reshape(s, 2),
+            log_stop_until_s=np.array([sc.log_stop_until_s for sc in scenes], float))

@@ -83,6 +83,7 @@ def scene_of(kf, rows: dict) -> PdmsScene:
             static[new] = [is_static_category(c) for c, f in zip(frame.box_category, first) if f]
             velocity[new] = vel[first]
     lanes = tuple(shapely.from_wkb(np.asarray(kf.pdms_lane_wkb, dtype=object))) if len(kf.pdms_lane_wkb) else ()
+    stop_xy, stop_until_s = log_stop(kf.ego_future_poses, kf.ego_future_mask)
     return PdmsScene(
         token=kf.sample_token,
         ego_velocity_mps=np.asarray(kf.ego_velocity_mps, dtype=np.float64).reshape(2),
@@ -94,21 +95,25 @@ def scene_of(kf, rows: dict) -> PdmsScene:
         lane_on_route=np.asarray(kf.pdms_lane_on_route, dtype=bool).reshape(len(lanes)),
         intersections=shapely.from_wkb(kf.pdms_intersection_wkb),
         centreline=np.asarray(kf.pdms_route_m, dtype=np.float64).reshape(-1, 2),
-        log_stop_xy=log_stop(kf.ego_future_poses, kf.ego_future_mask))
+        log_stop_xy=stop_xy, log_stop_until_s=stop_until_s)
 
 
 def log_stop(future_poses: np.ndarray, future_mask: np.ndarray,
              speed_mps: float = DEFAULT_SETTINGS.reference.log_stop_speed_mps,
-             dt_s: float = KEYFRAME_DT_S) -> np.ndarray:
-    """(2,) the first logged future ego position (ego frame, m) reached by a keyframe step slower than
-    ``speed_mps`` — where the log comes to rest — or NaN if it keeps moving (or has no future)."""
+             dt_s: float = KEYFRAME_DT_S) -> tuple[np.ndarray, float]:
+    """Where and until when the logged ego rests within its future: ``(xy, until_s)``.
+
+    ``xy`` (2,): the first logged future position (ego frame, m) reached by a keyframe step slower than
+    ``speed_mps`` — where the log comes to rest — or NaN if it keeps moving (or has no future). ``until_s``: the
+    last keyframe time (s) at which the log is still at rest, the one before its first later step at least
+    ``speed_mps`` fast (it leaves the rest); inf where it does not leave (or does not stop)."""
     poses = np.asarray(future_poses, dtype=np.float64).reshape(-1, 3)[:, :2]
     mask = np.asarray(future_mask, dtype=bool).reshape(-1)
-    previous = np.zeros(2)
-    for k in range(len(poses)):
-        if not mask[k]:
-            break
-        if np.hypot(*(poses[k] - previous)) / dt_s < speed_mps:
-            return poses[k].copy()
-        previous = poses[k]
-    return np.full(2, np.nan)
+    known = len(mask) if mask.all() else int(np.argmin(mask))          # the future up to its first gap
+    knots = np.concatenate([np.zeros((1, 2)), poses[:known]])          # t = 0 (the origin), dt_s, …
+    slow = np.hypot(*np.diff(knots, axis=0).T) / dt_s < speed_mps       # step k: keyframe k → k + 1
+    if not slow.any():
+        return np.full(2, np.nan), np.inf
+    rest = int(np.argmax(slow)) + 1                                      # the keyframe it comes to rest at
+    leaves = np.flatnonzero(~slow[rest:])
+    return knots[rest].copy(), (rest + int(leaves[0])) * dt_s if len(leaves) else np.inf
