@@ -48,11 +48,11 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
         for key, (metrics, seconds) in _sections_in_parallel(predictions, samples, protocols, workers).items():
             cache[key], worker_seconds[key] = metrics, seconds
     for section, many in _MANY.items():
-        if "agents" in predictions.sections and not any(k[0] == section for k in cache):
+        if _FIELD[section] in predictions.sections and not any(k[0] == section for k in cache):
             # every protocol's settings of the section at once (they share much of the work)
             settings = _distinct([getattr(PROTOCOLS[n], section) for n in protocols if n != PDMS])
             t0 = time.perf_counter()
-            results = many([(g, s.agents) for g, s in samples], frame, settings)
+            results = many([(g, getattr(s, _FIELD[section])) for g, s in samples], frame, settings)
             for i, (st, metrics) in enumerate(zip(settings, results)):
                 cache[(section, st)] = metrics
                 worker_seconds[(section, st)] = time.perf_counter() - t0 if i == 0 else 0.0
@@ -91,7 +91,10 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
 _SECTION_FUNCTIONS = {"planning": planning.evaluate_planning, "motion": motion.evaluate_motion,
                       "detection": detection.evaluate_detection}
 #: The sections whose evaluations of several settings share work: evaluated for all settings at once.
-_MANY = {"motion": motion.evaluate_motion_many, "detection": detection.evaluate_detection_many}
+_MANY = {"planning": planning.evaluate_planning_many, "motion": motion.evaluate_motion_many,
+         "detection": detection.evaluate_detection_many}
+#: The predictions' section each of them scores (also the SamplePrediction field that holds it).
+_FIELD = {"planning": "plan", "motion": "agents", "detection": "agents"}
 #: (frame, {section: pairs}) of the parallel pre-pass, inherited by the forked workers.
 _PASS: tuple | None = None
 #: The order in which the parallel jobs are handed out: the longest first (the motion matching of every
@@ -102,8 +105,8 @@ _JOB_ORDER = {"motion": 0, "detection": 1, "planning": 2, "map": 3}
 
 def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence[str], workers: int) -> dict:
     """``{(section, settings): (metrics, seconds)}`` of every distinct planning / motion / detection / map
-    evaluation the protocols ask for, computed in ``workers`` forked processes side by side: each planning
-    evaluation is one job, every motion settings together one job and every detection settings another
+    evaluation the protocols ask for, computed in ``workers`` forked processes side by side: every planning
+    settings together one job, every motion settings another and every detection settings a third
     (``_MANY``), map AP one job per batch of samples (``map_ap.score_batch``, combined here in sample order).
     Each is a pure function of the samples: the same numbers as in one process. ``seconds``: the worker's
     seconds (summed over a map AP's batches; a job of several settings under its first, 0 for the others).

@@ -16,7 +16,8 @@ code. The package, one job per module:
 * :mod:`~genad_eval.planning.footprints` — the batched ego footprints;
 * :mod:`~genad_eval.planning.hits` — footprint hits on grid patches and exactly;
 * :mod:`~genad_eval.planning.engine` — :func:`score_planning` → :class:`PlanningScores` (the per-sample,
-  per-step breakdown, raw and masked indicators), :func:`evaluate_planning` → the metric dict.
+  per-step breakdown, raw and masked indicators), :func:`evaluate_planning` → the metric dict,
+  :func:`evaluate_planning_many` → those of several settings, the inputs gathered once.
 
 Choices where the specification is silent (documented here, stated in the report)
 -------------------------------------------------------------------------------
@@ -39,7 +40,8 @@ from __future__ import annotations
 
 from genad_eval.planning.aggregate import (aggregate, any_step, at_step, l2_at, l2_errors, l2_upto,
                                            masked_indicators, upto_steps)
-from genad_eval.planning.engine import PlanningScores, evaluate_planning, score_planning
+from genad_eval.planning.engine import (PlanningScores, evaluate_planning, evaluate_planning_many,
+                                        score_planning)
 from genad_eval.planning.geometry import (NativeFrame, box_corners_2d, displacement_headings, native_frame,
                                           path_yaw_headings)
 from genad_eval.planning.rasterisers import (boundary_raster, ego_footprint_cells, footprint_lattice,
@@ -53,7 +55,7 @@ __all__ = [
     "ALL_AGENT_CATEGORIES", "BEVPLANNER", "GENAD", "HORIZONS", "NUM_STEPS", "PRESETS", "STRICT", "UNIAD", "VAD",
     "VAD_CATEGORY_INDICES", "VEHICLE_CLASSES", "NativeFrame", "PlanningScores", "PlanningSettings", "aggregate",
     "any_step", "at_step", "boundary_raster", "box_corners_2d", "categories_of_classes", "displacement_headings",
-    "ego_footprint_cells", "evaluate_planning", "footprint_lattice", "horizon_steps", "l2_at", "l2_errors",
-    "l2_upto", "masked_indicators", "native_frame", "obstacle_raster", "path_yaw_headings", "score_planning",
-    "upto_steps", "vad_obstacle_categories",
+    "ego_footprint_cells", "evaluate_planning", "evaluate_planning_many", "footprint_lattice", "horizon_steps",
+    "l2_at", "l2_errors", "l2_upto", "masked_indicators", "native_frame", "obstacle_raster", "path_yaw_headings",
+    "score_planning", "upto_steps", "vad_obstacle_categories",
 ]

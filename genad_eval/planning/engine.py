@@ -26,7 +26,7 @@ from genad_eval.planning.footprints import _Footprints
 from genad_eval.planning.geometry import (_to_native, box_corners_2d, displacement_headings, native_frame,
                                           path_yaw_headings)
 from genad_eval.planning.hits import _exact_hits, _grid_hits
-from genad_eval.planning.inputs import _collect
+from genad_eval.planning.inputs import Gathered, _collect
 from genad_eval.planning.rasterisers import _fill, _line, _vertex_pixels
 from genad_eval.planning.settings import NUM_STEPS, PlanningSettings
 
@@ -53,12 +53,12 @@ class PlanningScores:
 
 
 def score_planning(pairs: Sequence[tuple[SampleGT, np.ndarray]], frame: str,
-                   settings: PlanningSettings) -> PlanningScores:
+                   settings: PlanningSettings, gathered: Gathered | None = None) -> PlanningScores:
     """Per-sample, per-step L2 / collision / boundary arrays of ``pairs`` (GT, predicted plan (6, 2) in
-    ``frame``) under ``settings``."""
+    ``frame``) under ``settings``; ``gathered``: ``Gathered(pairs)``, to share between settings."""
     if frame not in ("ego", "lidar"):
         raise ValueError(f"unknown frame {frame!r}")
-    inp = _collect(pairs, frame, settings)
+    inp = _collect(pairs, frame, settings, gathered)
     S = len(inp.tokens)
     masked_l2 = settings.valid_samples == "all"
     l2 = l2_errors(inp.pred, inp.gt, inp.step_valid if masked_l2 else None)
@@ -128,3 +128,11 @@ def evaluate_planning(pairs: Sequence[tuple[SampleGT, np.ndarray]], frame: str,
     ``settings``: ``l2_at_Ts``, ``l2_upto_Ts``, ``collision_{at,upto,any}_Ts`` (and ``boundary_*``) for
     T = 1, 2, 3 and ``avg``, plus ``samples``. Use :func:`score_planning` for the per-sample breakdown."""
     return score_planning(pairs, frame, settings).metrics()
+
+
+def evaluate_planning_many(pairs: Sequence[tuple[SampleGT, np.ndarray]], frame: str,
+                           settings: Sequence[PlanningSettings]) -> list[dict[str, float]]:
+    """``evaluate_planning`` of each settings (the same values), with the per-sample inputs gathered once
+    (``Gathered``: about half of the work of one settings on a val-sized set)."""
+    gathered = Gathered(pairs)
+    return [score_planning(pairs, frame, st, gathered).metrics() for st in settings]

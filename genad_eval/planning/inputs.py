@@ -48,14 +48,11 @@ class _Inputs:
     seg: np.ndarray              # (G, 2, 2) eval frame
 
 
-def _box_filter(settings, categories: list, lidar, radar, vis) -> np.ndarray:
-    allowed = np.zeros(len(CATEGORIES) + 1, bool)
+def _box_filter(settings, category_ids: np.ndarray, lidar, radar, vis) -> np.ndarray:
+    """(n,) the boxes ``settings`` counts as obstacles: category (ids of ``_category_ids``), points, visibility."""
+    allowed = np.zeros(len(CATEGORIES) + 1, bool)                 # the last entry: a name not in CATEGORIES
     allowed[[_CATEGORY_INDEX[c] for c in settings.obstacle_categories]] = True
-    try:
-        idx = np.fromiter(map(_CATEGORY_INDEX.__getitem__, categories), np.int64, len(categories))
-    except KeyError:
-        idx = np.fromiter((_CATEGORY_INDEX.get(c, -1) for c in categories), np.int64, len(categories))
-    keep = allowed[idx]
+    keep = allowed[category_ids]
     if settings.min_points > 0:
         n = lidar + (radar if settings.points_include_radar else 0)
         keep &= n >= settings.min_points
@@ -68,32 +65,106 @@ def _cat(arrays, shape, dtype=float):
     return np.concatenate(arrays).astype(dtype, copy=False) if arrays else np.zeros((0,) + shape, dtype)
 
 
-def _collect(pairs, frame: str, settings: PlanningSettings) -> _Inputs:
-    future_mode = settings.obstacles == "future_annotations"
-    gts, preds = [], []
+def _category_ids(categories: list) -> np.ndarray:
+    """(n,) index of each category name in ``CATEGORIES``, -1 for a name that is not one."""
+    try:
+        return np.fromiter(map(_CATEGORY_INDEX.__getitem__, categories), np.int64, len(categories))
+    except KeyError:
+        return np.fromiter((_CATEGORY_INDEX.get(c, -1) for c in categories), np.int64, len(categories))
+
+
+class Gathered:
+    """The per-sample inputs of every pair (GT, plan), batched once for any number of settings (``_collect``
+    takes the samples and boxes a settings keeps from here: row selections, the same values as gathering those
+    samples alone). S samples, B boxes annotated now, F future-keyframe boxes (gathered on first use)."""
+
+    def __init__(self, pairs):
+        self.pairs = list(pairs)
+        g = [gt for gt, _ in self.pairs]
+        S = len(g)
+        self.gts = g
+        self.ego_mask = np.array([x.ego_future_mask for x in g], bool).reshape(S, NUM_STEPS)
+        self.lidar2ego = np.array([x.lidar2ego for x in g], float).reshape(S, 4, 4)
+        self.poses = np.array([x.ego_future_poses for x in g], float).reshape(S, NUM_STEPS, 3)
+        self.future = np.array([x.future_ego2ego for x in g], float).reshape(S, NUM_STEPS, 4, 4)
+        counts = np.array([len(x.box_category) for x in g], np.int64)
+        self.box_sample = np.repeat(np.arange(S), counts)                                     # (B,)
+        self.box_category = _category_ids([c for x in g for c in x.box_category])
+        self.box_lidar = _cat([x.box_num_lidar_pts for x in g], (), np.int64)
+        self.box_radar = _cat([x.box_num_radar_pts for x in g], (), np.int64)
+        self.box_visibility = _cat([x.box_visibility for x in g], (), np.int64)
+        self.box_center = _cat([x.box_center for x in g], (3,))
+        self.box_future_poses = _cat([x.box_future_poses for x in g], (NUM_STEPS, 3))
+        self.box_future_z = _cat([x.box_future_z for x in g], (NUM_STEPS,))
+        self.box_future_mask = _cat([x.box_future_mask for x in g], (NUM_STEPS,), bool)
+        self.box_size = _cat([x.box_size_wlh for x in g], (3,))
+        self._future_boxes = None
+
+    def has_future_boxes(self) -> np.ndarray:
+        """(S, 6) whether the keyframe of each future step has annotations (``future_boxes[k] is not None``)."""
+        return self.future_boxes()[0]
+
+    def future_boxes(self) -> tuple:
+        """(has (S, 6), then per future box with annotations (F,): sample, step, category id, LiDAR and radar
+        points, visibility, centre (F, 3), yaw, size (F, 3)), in sample then step order."""
+        if self._future_boxes is None:
+            S = len(self.gts)
+            has = np.array([[fb is not None for fb in x.future_boxes] for x in self.gts], bool).reshape(S, NUM_STEPS)
+            refs = [(i, k, fb) for i, x in enumerate(self.gts) for k, fb in enumerate(x.future_boxes)
+                    if fb is not None and len(fb.category)]
+            counts = np.array([len(fb.category) for _, _, fb in refs], np.int64)
+            self._future_boxes = (
+                has, np.repeat(np.array([r[0] for r in refs], np.int64), counts),
+                np.repeat(np.array([r[1] for r in refs], np.int64), counts),
+                _category_ids([c for _, _, fb in refs for c in fb.category]),
+                _cat([fb.num_lidar_pts for *_, fb in refs], (), np.int64),
+                _cat([fb.num_radar_pts for *_, fb in refs], (), np.int64),
+                _cat([fb.visibility for *_, fb in refs], (), np.int64), _cat([fb.center for *_, fb in refs], (3,)),
+                _cat([fb.yaw for *_, fb in refs], ()), _cat([fb.size_wlh for *_, fb in refs], (3,)))
+        return self._future_boxes
+
+
+def _plans(pairs: list) -> np.ndarray:
+    """(S, 6, 2) the plans of ``pairs`` (GT, plan); ValueError naming the first sample whose plan is missing or
+    not a finite (6, 2) array. All at once where every plan is valid (the usual case), else plan by plan."""
+    plans = [plan for _, plan in pairs]
+    if not any(plan is None for plan in plans):
+        try:
+            stacked = np.array(plans, float)
+        except (TypeError, ValueError):
+            stacked = None
+        if stacked is not None and stacked.shape == (len(plans), NUM_STEPS, 2) and np.isfinite(stacked).all():
+            return stacked
+    preds = []
     for gt, plan in pairs:
-        valid = np.asarray(gt.ego_future_mask, bool)
-        if future_mode:
-            valid = valid & np.array([fb is not None for fb in gt.future_boxes], bool)
-        if settings.valid_samples == "full_future" and not valid.all():
-            continue
         if plan is None:
             raise ValueError(f"sample {gt.token}: no planned path")
         plan = np.asarray(plan, float)
         if plan.shape != (NUM_STEPS, 2) or not np.isfinite(plan).all():
             raise ValueError(f"sample {gt.token}: plan must be a finite (6, 2) array, got {plan.shape}")
-        gts.append((gt, valid))
         preds.append(plan)
-    S = len(gts)
-    tokens = tuple(g.token for g, _ in gts)
-    step_valid = np.array([v for _, v in gts], bool).reshape(S, NUM_STEPS)
-    pred = np.array(preds, float).reshape(S, NUM_STEPS, 2)
-    lidar2ego = np.array([g.lidar2ego for g, _ in gts], float).reshape(S, 4, 4)
-    poses = np.array([g.ego_future_poses for g, _ in gts], float).reshape(S, NUM_STEPS, 3)
+    return np.array(preds, float).reshape(len(preds), NUM_STEPS, 2)
+
+
+def _collect(pairs, frame: str, settings: PlanningSettings, gathered: Gathered | None = None) -> _Inputs:
+    """The inputs of the samples ``settings`` scores (``gathered``: ``Gathered(pairs)``, shared by several
+    settings)."""
+    g = gathered if gathered is not None else Gathered(pairs)
+    future_mode = settings.obstacles == "future_annotations"
+    valid_all = g.ego_mask & g.has_future_boxes() if future_mode else g.ego_mask
+    chosen = np.flatnonzero(valid_all.all(axis=1)) if settings.valid_samples == "full_future" else \
+        np.arange(len(g.gts))
+    S = len(chosen)
+    pred = _plans([g.pairs[i] for i in chosen.tolist()])
+    gts = [g.gts[i] for i in chosen.tolist()]
+    tokens = tuple(x.token for x in gts)
+    step_valid = valid_all[chosen]
+    lidar2ego = g.lidar2ego[chosen]
+    poses = g.poses[chosen]
     ego_from = np.linalg.inv(lidar2ego) if frame == "lidar" else None     # eval_from_ego per sample
 
     # GT path of the reference point in full 3-D (as genad_eval.frames.gt_plan_path, vectorised)
-    future = np.array([g.future_ego2ego for g, _ in gts], float).reshape(S, NUM_STEPS, 4, 4)
+    future = g.future[chosen]
     ref = lidar2ego[:, :, 3] if frame == "lidar" else np.tile([0.0, 0.0, 0.0, 1.0], (S, 1))
     path_ego = np.einsum("skij,sj->ski", future, ref)[..., :3]
     if frame == "lidar":
@@ -101,45 +172,40 @@ def _collect(pairs, frame: str, settings: PlanningSettings) -> _Inputs:
         yaw_off = np.arctan2(ego_from[:, 1, 0], ego_from[:, 0, 0])
     else:
         path, yaw_off = path_ego[..., :2], np.zeros(S)
-    gt_path = np.where(np.array([g.ego_future_mask for g, _ in gts], bool).reshape(S, NUM_STEPS)[..., None],
-                       path, 0.0)
+    gt_path = np.where(g.ego_mask[chosen][..., None], path, 0.0)
     gt_yaw = poses[..., 2] + yaw_off[:, None]
     offset = settings.box_offset_m + (lidar2ego[:, 0, 3] if frame == "ego" else np.zeros(S))
+    new_index = np.full(len(g.gts) + 1, -1, np.int64)           # sample of ``g`` → its row here (-1: not scored)
+    new_index[chosen] = np.arange(S)
 
     # obstacles
     if future_mode:
-        refs = [(i, k, fb) for i, (g, v) in enumerate(gts) for k, fb in enumerate(g.future_boxes)
-                if v[k] and fb is not None and len(fb.category)]
-        counts = np.array([len(fb.category) for _, _, fb in refs], np.int64)
-        ob_sample = np.repeat(np.array([r[0] for r in refs], np.int64), counts)
-        ob_step = np.repeat(np.array([r[1] for r in refs], np.int64), counts)
-        cats = [c for _, _, fb in refs for c in fb.category]
-        keep = _box_filter(settings, cats, _cat([fb.num_lidar_pts for *_, fb in refs], (), np.int64),
-                           _cat([fb.num_radar_pts for *_, fb in refs], (), np.int64),
-                           _cat([fb.visibility for *_, fb in refs], (), np.int64))
-        c3 = _cat([fb.center for *_, fb in refs], (3,))[keep]
-        yaw = _cat([fb.yaw for *_, fb in refs], ())[keep]
-        size = _cat([fb.size_wlh for *_, fb in refs], (3,))[keep]
-        ob_sample, ob_step = ob_sample[keep], ob_step[keep]
+        _, f_sample, f_step, f_cat, f_lidar, f_radar, f_vis, f_center, f_yaw, f_size = g.future_boxes()
+        row = new_index[f_sample]
+        rows = np.flatnonzero(row >= 0)
+        rows = rows[step_valid[row[rows], f_step[rows]]]
+        keep = _box_filter(settings, f_cat[rows], f_lidar[rows], f_radar[rows], f_vis[rows])
+        rows = rows[keep]
+        c3, yaw, size = f_center[rows], f_yaw[rows], f_size[rows]
+        ob_sample, ob_step = row[rows], f_step[rows]
     else:
-        counts = np.array([len(g.box_category) for g, _ in gts], np.int64)
-        box_sample = np.repeat(np.arange(S), counts)
-        cats = [c for g, _ in gts for c in g.box_category]
-        keep = _box_filter(settings, cats, _cat([g.box_num_lidar_pts for g, _ in gts], (), np.int64),
-                           _cat([g.box_num_radar_pts for g, _ in gts], (), np.int64),
-                           _cat([g.box_visibility for g, _ in gts], (), np.int64))
-        center = _cat([g.box_center for g, _ in gts], (3,))
+        rows = np.flatnonzero(new_index[g.box_sample] >= 0)
+        box_sample = new_index[g.box_sample[rows]]
+        keep = _box_filter(settings, g.box_category[rows], g.box_lidar[rows], g.box_radar[rows],
+                           g.box_visibility[rows])
+        center = g.box_center[rows]
         if settings.agent_window_lidar is not None and len(center):
             x0, x1, y0, y1 = settings.agent_window_lidar
             inv = np.linalg.inv(lidar2ego)[box_sample]
             cl = np.einsum("mij,mj->mi", inv[:, :2, :3], center) + inv[:, :2, 3]
             keep &= (cl[:, 0] > x0) & (cl[:, 0] < x1) & (cl[:, 1] > y0) & (cl[:, 1] < y1)
-        fpose = _cat([g.box_future_poses for g, _ in gts], (NUM_STEPS, 3))[keep]
-        fz = _cat([g.box_future_z for g, _ in gts], (NUM_STEPS,))[keep]
-        fmask = _cat([g.box_future_mask for g, _ in gts], (NUM_STEPS,), bool)[keep]
+        kept = rows[keep]
+        fpose = g.box_future_poses[kept]
+        fz = g.box_future_z[kept]
+        fmask = g.box_future_mask[kept]
         fmask = np.cumprod(fmask, axis=1).astype(bool) & step_valid[box_sample[keep]]   # prefix-contiguous
         bi, ob_step = np.nonzero(fmask)
-        size = _cat([g.box_size_wlh for g, _ in gts], (3,))[keep][bi]
+        size = g.box_size[kept][bi]
         c3 = np.concatenate([fpose[bi, ob_step, :2], fz[bi, ob_step, None]], axis=1)
         yaw = fpose[bi, ob_step, 2]
         ob_sample = box_sample[keep][bi]
@@ -154,9 +220,9 @@ def _collect(pairs, frame: str, settings: PlanningSettings) -> _Inputs:
     seg, seg_sample = np.zeros((0, 2, 2)), np.zeros(0, np.int64)
     if settings.boundary:
         lines, line_sample = [], []
-        for i, (g, _) in enumerate(gts):
-            classes, polylines = ((g.map_bevplanner_class, g.map_bevplanner_points)
-                                  if settings.boundary_map == "bevplanner" else (g.map_class, g.map_points))
+        for i, x in enumerate(gts):
+            classes, polylines = ((x.map_bevplanner_class, x.map_bevplanner_points)
+                                  if settings.boundary_map == "bevplanner" else (x.map_class, x.map_points))
             for cls, pts in zip(classes, polylines):
                 if int(cls) == 2 and len(pts) >= 2:
                     lines.append(np.asarray(pts, float)[:, :2])

@@ -561,3 +561,13 @@ def test_gt_path_and_exact_geometry_match_the_references():
                     assert got_b == box.intersects(lines), (frame, s, k)
                     n_hits += got
         assert n_hits > 5
+
+
+def test_settings_evaluated_together_give_each_settings_own_metrics_and_errors():
+    pairs = _l2_example()
+    settings = list(P.PRESETS.values())
+    many = P.evaluate_planning_many(pairs, "ego", settings)
+    assert [str(m) for m in many] == [str(P.evaluate_planning(pairs, "ego", st)) for st in settings]
+    for bad, message in ((None, "sample B: no planned path"), (np.zeros((5, 2)), "sample B: plan must be")):
+        with pytest.raises(ValueError, match=message):
+            P.evaluate_planning_many([pairs[0], (pairs[1][0], bad), pairs[2]], "ego", settings)
