@@ -86,7 +86,8 @@ class _Scratch:
         out.agent_cap, out.element_cap = agents, elements
         out.mode_cap, out.point_cap = doubles // 12, doubles // 2
         self.out = out
-        self.vocabs = [_vocab(tables.labels), _vocab(tables.attribute_names[:-1]), _vocab(tables.map_labels)]
+        self.vocabs = [_vocab(sorted(tables.labels, key=tables.labels.get)), _vocab(tables.attribute_names[:-1]),
+                       _vocab(sorted(tables.map_labels, key=tables.map_labels.get))]     # name of code i at i
         self.tables = tables
 
 
