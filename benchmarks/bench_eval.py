@@ -4,9 +4,9 @@ Predictions: for every sample 300 agents (the evaluable ground truth boxes, nois
 6 modes, 100 map elements (the noised ground truth map plus random polylines of 20 points), and a plan. The
 file is written sample by sample (it never is in memory as Python objects), at full float64 precision or
 rounded to millimetres (``--decimals 3``). Target (issue 10): ≤ 24 s on 2 cores for a val-sized file with every
-protocol, reading and validating the file included (measured: ≈ 65 CPU-s in all, 33–35 s on 2 idle cores;
-benchmarks/README.md). With ``--predictions`` and the stored map the ground truth is loaded while the workers read,
-as ``genad-eval score`` does.
+protocol, reading and validating the file included (measured: ≈ 33 CPU-s in all with the compiled kernels, one
+run on idle cores 23.2 s; ≈ 60 CPU-s without; benchmarks/README.md). With ``--predictions`` and the stored map
+the ground truth is loaded while the workers read, as ``genad-eval score`` does.
 
     genad-data synth val/ --scenes 150 --version v1.0-trainval --no-images --workers 2     # 6000 keyframes
     genad-data convert val/ val_shards/ --version v1.0-trainval --no-images --workers 2
