@@ -24,7 +24,8 @@
        to 64 bits, exact operands) and then to double; the two roundings agree unless the long double result
        lies exactly halfway between two doubles, which goes to strtod;
      * anything else: the C library's strtod (correctly rounded in glibc), in the "C" locale only.
-   Values out of range (inf) and bounds are checked by the caller. */
+   Values out of range (inf) and bounds are checked by the caller. The digits of a fraction after a non-zero
+   integer part are read eight at a time where they are (SWAR, little-endian only; the same value as one by one). */
 #include <float.h>
 #include <locale.h>
 #include <math.h>
@@ -127,6 +128,25 @@ static double slow_double(const unsigned char *s, size_t n, Cursor *c) {
     return v;
 }
 
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+#define SWAR 1
+/* Eight ASCII digits at once (little-endian; the technique of Lemire's fast_float): whether the 8 bytes are
+   all '0'..'9', and their value. */
+static inline int eight_digits(const unsigned char *p, uint64_t *value) {
+    uint64_t v;
+    memcpy(&v, p, 8);
+    if ((((v + 0x4646464646464646ULL) | (v - 0x3030303030303030ULL)) & 0x8080808080808080ULL) != 0) return 0;
+    v -= 0x3030303030303030ULL;
+    v = (v * 10) + (v >> 8);
+    v = (((v & 0x000000FF000000FFULL) * 0x000F424000000064ULL) +
+         (((v >> 16) & 0x000000FF000000FFULL) * 0x0000271000000001ULL)) >> 32;
+    *value = v;
+    return 1;
+}
+#else
+#define SWAR 0
+#endif
+
 /* One JSON number (grammar and value: the file's comment). */
 static double read_number(Cursor *c) {
     skip_ws(c);
@@ -150,6 +170,15 @@ static double read_number(Cursor *c) {
         is_float = 1;
         p++;
         if (p >= end || *p < '0' || *p > '9') { c->ok = 0; return 0.0; }
+#if SWAR
+        uint64_t eight;
+        while (m != 0 && digits <= 11 && end - p >= 8 && eight_digits(p, &eight)) {   /* m < 10^19 */
+            m = m * 100000000ULL + eight;
+            digits += 8;
+            frac += 8;
+            p += 8;
+        }
+#endif
         while (p < end && *p >= '0' && *p <= '9') {
             if (m == 0 && *p == '0') { frac++; }                    /* a leading zero of the digits */
             else if (digits < 19) { m = m * 10 + (uint64_t)(*p - '0'); digits++; frac++; }
