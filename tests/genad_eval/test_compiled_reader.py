@@ -216,3 +216,14 @@ def test_with_the_compiled_code_switched_off_nothing_is_built(monkeypatch):
 
     monkeypatch.setenv("GENAD_EVAL_COMPILED", "0")
     assert c_build.build("sample_reader") is None
+
+
+def test_a_build_goes_to_the_cache_whole_or_not_at_all(monkeypatch, tmp_path):
+    from genad_eval import c_build
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert c_build.build("member_scan") is not None                      # built into an empty cache
+    assert [p.name.split("-")[0] for p in (tmp_path / "genad").iterdir()] == ["member_scan"]
+    monkeypatch.setattr(c_build, "_compiler", lambda: ["false"])         # a compiler that fails
+    assert c_build.build("map_kernels") is None
+    assert sorted(p.name.split("-")[0] for p in (tmp_path / "genad").iterdir()) == ["member_scan"]
