@@ -29,7 +29,7 @@ Presets: ``VAD`` and ``GENAD`` reproduce the two codebases (they differ only in 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -124,8 +124,16 @@ class MotionCounts:
     num_fde: int = 0
 
     def add(self, other: "MotionCounts") -> None:
-        for f in fields(self):
-            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+        """Add ``other``'s counts and sums, field by field (written out: ``dataclasses.fields`` per call was ≈ 5 %
+        of motion's time; ``test_counts_add_every_field`` checks that none is missed)."""
+        self.num_gt += other.num_gt
+        self.num_hit += other.num_hit
+        self.num_miss += other.num_miss
+        self.num_fp += other.num_fp
+        self.sum_ade += other.sum_ade
+        self.num_ade += other.num_ade
+        self.sum_fde += other.sum_fde
+        self.num_fde += other.num_fde
 
     def metrics(self, fp_weight: float) -> dict[str, float]:
         def ratio(a: float, b: float) -> float:

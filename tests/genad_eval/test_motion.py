@@ -261,3 +261,13 @@ def test_no_predictions():
     for pred in (empty, None):
         r = evaluate_motion([(gt, pred)], "lidar", VAD)["car"]
         assert r["epa"] == 0.0 and math.isnan(r["min_ade"])
+
+
+def test_counts_add_every_field():
+    from dataclasses import fields
+
+    from genad_eval.motion import MotionCounts
+
+    a = MotionCounts(*range(1, 9))
+    a.add(MotionCounts(*[10 * i for i in range(1, 9)]))
+    assert [getattr(a, f.name) for f in fields(a)] == [11 * i for i in range(1, 9)]
