@@ -53,10 +53,11 @@ def write_predictions(model, items, shards: Path, out: Path, step: int, batch_si
     """The items' predictions through the evaluator's writer (the format of ``genad-model predict``)."""
     import torch
 
-    from genad_eval.prediction_writer import AgentRecords, MapRecords, PredictionWriter
+    from genad_eval.prediction_writer import PredictionWriter
     from genad_model.training.collate import collate
     from genad_model.training.decode import decode
     from genad_model.training.loop import prediction_meta
+    from genad_model.training.predict import add_decoded
 
     model.eval()
     meta = prediction_meta(model.config, shards, step, None, "mean")
@@ -64,13 +65,7 @@ def write_predictions(model, items, shards: Path, out: Path, step: int, batch_si
         for j in range(0, len(items), batch_size):
             chunk = items[j:j + batch_size]
             for item, d in zip(chunk, decode(model(collate(chunk).to_batch(with_targets=False)))):
-                writer.add(item["sample_token"], plan=d.plan_xy,
-                           agents=AgentRecords(center=d.agent_box[:, :3], size_wlh=d.agent_box[:, 3:6],
-                                               yaw=d.agent_box[:, 6], velocity=d.agent_box[:, 7:9],
-                                               label=d.agent_label, score=d.agent_score,
-                                               trajectories=d.agent_trajectories,
-                                               trajectory_scores=d.agent_trajectory_scores),
-                           map=MapRecords(label=d.map_label, score=d.map_score, points=d.map_points))
+                add_decoded(writer, item["sample_token"], d)
 
 
 def main() -> None:

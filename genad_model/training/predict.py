@@ -20,7 +20,7 @@ from genad_eval.prediction_format import MAX_COORDINATE
 from genad_eval.prediction_writer import AgentRecords, MapRecords, PredictionWriter
 from genad_model.model import GenAD
 from genad_model.training.data import DataConfig, ShardDataset, collate
-from genad_model.training.decode import decode
+from genad_model.training.decode import DecodedSample, decode
 
 
 class PredictionFailed(ValueError):
@@ -122,14 +122,7 @@ def predict_to_file(model: GenAD, shards_path: Path, out_path: Path, settings: P
                     for g, row in zip(active, out.bev):
                         prev_bev[g] = row
                     for e, d in zip(entries, decode(out, settings.top_agents, settings.top_map, plan, traj)):
-                        _check_finite(e["token"], d)
-                        writer.add(e["token"], plan=d.plan_xy,
-                                   agents=AgentRecords(center=d.agent_box[:, :3], size_wlh=d.agent_box[:, 3:6],
-                                                       yaw=d.agent_box[:, 6], velocity=d.agent_box[:, 7:9],
-                                                       label=d.agent_label, score=d.agent_score,
-                                                       trajectories=d.agent_trajectories,
-                                                       trajectory_scores=d.agent_trajectory_scores),
-                                   map=MapRecords(label=d.map_label, score=d.map_score, points=d.map_points))
+                        add_decoded(writer, e["token"], d)
                         written += 1
                     bar.update(len(entries))
     finally:
@@ -138,6 +131,17 @@ def predict_to_file(model: GenAD, shards_path: Path, out_path: Path, settings: P
         if model.prior is not None:
             model.prior.sample_at_inference = cfg.trajectory.sample_at_inference
     return written
+
+
+def add_decoded(writer: PredictionWriter, token: str, d: DecodedSample) -> None:
+    """Write one decoded sample (ego frame) to ``writer``; a non-finite value is refused, naming the token."""
+    _check_finite(token, d)
+    writer.add(token, plan=d.plan_xy,
+               agents=AgentRecords(center=d.agent_box[:, :3], size_wlh=d.agent_box[:, 3:6], yaw=d.agent_box[:, 6],
+                                   velocity=d.agent_box[:, 7:9], label=d.agent_label, score=d.agent_score,
+                                   trajectories=d.agent_trajectories,
+                                   trajectory_scores=d.agent_trajectory_scores),
+               map=MapRecords(label=d.map_label, score=d.map_score, points=d.map_points))
 
 
 def _with(batch, **changes):

@@ -5,7 +5,6 @@ form (correct rounding: halfway cases, many digits, exponents), and on thousands
 from __future__ import annotations
 
 import json
-import random
 import struct
 from decimal import Decimal
 
@@ -15,7 +14,7 @@ import pytest
 
 from genad_eval import compiled_reader
 from genad_eval.prediction_reader import read_chunked
-from tests.genad_eval.test_prediction_skeleton import _INSERTS, TABLES, _dumps, _entry, _plain, _same
+from tests.genad_eval.test_prediction_skeleton import TABLES, _dumps, _entry, _plain, _same, check_random_mutations
 
 pytestmark = pytest.mark.skipif(not compiled_reader.available(), reason="no C compiler: the compiled reader is off")
 
@@ -161,28 +160,7 @@ def test_agents_and_elements_out_of_the_usual_are_left_to_the_other_routes():
 
 
 def test_random_mutations_are_read_exactly_or_declined():
-    rng = random.Random(11)
-    texts = [orjson.dumps(_entry(s, agents=2, elements=2, modes=1 + s % 2, shuffle=s % 3 == 0)) for s in range(8)]
-    accepted = 0
-    for trial in range(8000):
-        text = bytearray(texts[trial % len(texts)])
-        for _ in range(rng.choice((1, 1, 2, 3))):
-            i = rng.randrange(len(text) + 1)
-            kind = rng.random()
-            if kind < 0.4:
-                text[i:i] = rng.choice(_INSERTS)
-            elif kind < 0.7 and i < len(text):
-                del text[i:i + rng.choice((1, 1, 2))]
-            elif i < len(text):
-                text[i:i + 1] = rng.choice(_INSERTS)
-        text = bytes(text)
-        fast = read(text)
-        if fast is not None:
-            accepted += 1
-            plain = _plain(text)
-            assert not isinstance(plain, str), (text, plain)
-            assert _same(fast, plain), text
-    assert accepted > 100
+    check_random_mutations(read, seed=11, trials=8000)
 
 
 def test_a_file_is_read_the_same_with_and_without_the_compiled_reader(tmp_path, monkeypatch):

@@ -173,11 +173,13 @@ _INSERTS = [b"0", b"1", b"-", b"+", b".", b"e", b"E", b",", b"[", b"]", b"{", b"
             b"true", b"null", b"1e400", b"-0", b"x", b"\\", b"00", b"9.", b"a"]
 
 
-def test_random_mutations_are_read_exactly_or_declined():
-    rng = random.Random(7)
+def check_random_mutations(read, seed: int, trials: int) -> None:
+    """Mutate small valid samples at random (inserted, deleted, replaced bytes): ``read(text)`` must either decline
+    (None) or give exactly what the plain route reads; enough mutations inside numbers stay valid to be read."""
+    rng = random.Random(seed)
     texts = [orjson.dumps(_entry(s, agents=2, elements=2, modes=1 + s % 2, shuffle=s % 3 == 0)) for s in range(8)]
     accepted = 0
-    for trial in range(6000):
+    for trial in range(trials):
         text = bytearray(texts[trial % len(texts)])
         for _ in range(rng.choice((1, 1, 2, 3))):
             i = rng.randrange(len(text) + 1)
@@ -189,10 +191,14 @@ def test_random_mutations_are_read_exactly_or_declined():
             elif i < len(text):
                 text[i:i + 1] = rng.choice(_INSERTS)
         text = bytes(text)
-        fast = packed_from_bytes(text, TABLES)
+        fast = read(text)
         if fast is not None:
             accepted += 1
             plain = _plain(text)
             assert not isinstance(plain, str), (text, plain)
             assert _same(fast, plain), text
     assert accepted > 100            # mutations inside numbers that leave valid numbers are read
+
+
+def test_random_mutations_are_read_exactly_or_declined():
+    check_random_mutations(lambda text: packed_from_bytes(text, TABLES), seed=7, trials=6000)
