@@ -8,9 +8,13 @@
    C-contiguous float64: with d = (px - gx) * (px - gx) + (py - gy) * (py - gy) (map_kernels.squared_distances),
      near_g (k, n), to_g (k, n): the index of each p point's nearest g point (the first at the minimum, as
                                  numpy's argmin) and that squared distance;
-     near_p (k, m), to_p (k, m): the same for each g point over the p points. */
-void nearest_points(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
-                    int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
+     near_p (k, m), to_p (k, m): the same for each g point over the p points.
+   Every d is the same IEEE expression whichever route computes it, and a minimum and the first index at it do
+   not depend on the order in which the d are visited, so the AVX2 route (4 g points at a time, each lane
+   keeping its first index at its minimum, the lanes joined by value then index) gives the scalar route's
+   results bit for bit; it is used where the CPU has AVX2 (no FMA: the build does not contract). */
+static void nearest_points_scalar(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
+                                  int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
     for (int64_t i = 0; i < k; i++) {
         const double *pi = p + 2 * n * i, *gi = g + 2 * m * i;
         int64_t *ng = near_g + n * i, *np_ = near_p + m * i;
@@ -32,6 +36,92 @@ void nearest_points(const double *p, const double *g, int64_t k, int64_t n, int6
             ng[a] = at;
         }
     }
+}
+
+#if defined(__GNUC__) && defined(__x86_64__)
+#include <immintrin.h>
+#include <stdlib.h>
+
+__attribute__((target("avx2")))
+static int nearest_points_avx2(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
+                               int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
+    double *gx = malloc(sizeof(double) * (size_t)(2 * m + 8));
+    if (gx == NULL) return 0;
+    double *gy = gx + m + 4;
+    const int64_t m4 = m - m % 4;
+    const double inf = __builtin_inf();
+    for (int64_t i = 0; i < k; i++) {
+        const double *pi = p + 2 * n * i, *gi = g + 2 * m * i;
+        int64_t *ng = near_g + n * i, *np_ = near_p + m * i;
+        double *tg = to_g + n * i, *tp = to_p + m * i;
+        for (int64_t b = 0; b < m; b++) {
+            gx[b] = gi[2 * b];
+            gy[b] = gi[2 * b + 1];
+            tp[b] = inf;                       /* every d is finite, so the first row sets every column */
+            np_[b] = 0;
+        }
+        for (int64_t a = 0; a < n; a++) {
+            const double px = pi[2 * a], py = pi[2 * a + 1];
+            const __m256d vx = _mm256_set1_pd(px), vy = _mm256_set1_pd(py);
+            const __m256i va = _mm256_set1_epi64x(a);
+            __m256d vbest = _mm256_set1_pd(inf);
+            __m256i vat = _mm256_setzero_si256(), vb = _mm256_setr_epi64x(0, 1, 2, 3);
+            const __m256i four = _mm256_set1_epi64x(4);
+            for (int64_t b = 0; b < m4; b += 4) {
+                __m256d dx = _mm256_sub_pd(vx, _mm256_loadu_pd(gx + b));
+                __m256d dy = _mm256_sub_pd(vy, _mm256_loadu_pd(gy + b));
+                __m256d d = _mm256_mul_pd(dx, dx);
+                __m256d e = _mm256_mul_pd(dy, dy);
+                d = _mm256_add_pd(d, e);
+                __m256d lt = _mm256_cmp_pd(d, vbest, _CMP_LT_OQ);
+                vbest = _mm256_blendv_pd(vbest, d, lt);
+                vat = _mm256_castpd_si256(_mm256_blendv_pd(_mm256_castsi256_pd(vat), _mm256_castsi256_pd(vb), lt));
+                vb = _mm256_add_epi64(vb, four);
+                __m256d col = _mm256_loadu_pd(tp + b);
+                __m256d ltc = _mm256_cmp_pd(d, col, _CMP_LT_OQ);
+                _mm256_storeu_pd(tp + b, _mm256_blendv_pd(col, d, ltc));
+                __m256d ci = _mm256_loadu_pd((const double *)(np_ + b));
+                _mm256_storeu_pd((double *)(np_ + b), _mm256_blendv_pd(ci, _mm256_castsi256_pd(va), ltc));
+            }
+            double lb[4];
+            int64_t li[4];
+            _mm256_storeu_pd(lb, vbest);
+            _mm256_storeu_si256((__m256i *)li, vat);
+            double best = inf;
+            int64_t at = 0;
+            for (int l = 0; l < 4; l++)
+                if (lb[l] < best || (lb[l] == best && li[l] < at)) { best = lb[l]; at = li[l]; }
+            for (int64_t b = m4; b < m; b++) {
+                double dx = px - gx[b];
+                double dy = py - gy[b];
+                double d = dx * dx;
+                double e = dy * dy;
+                d = d + e;
+                if (d < best) { best = d; at = b; }
+                if (d < tp[b]) { tp[b] = d; np_[b] = a; }
+            }
+            tg[a] = best;
+            ng[a] = at;
+        }
+    }
+    free(gx);
+    return 1;
+}
+#endif
+
+void nearest_points(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
+                    int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
+#if defined(__GNUC__) && defined(__x86_64__)
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx2") && nearest_points_avx2(p, g, k, n, m, near_g, to_g, near_p, to_p)) return;
+#endif
+    nearest_points_scalar(p, g, k, n, m, near_g, to_g, near_p, to_p);
+}
+
+/* Scalar route of nearest_points (tests compare the two). */
+void nearest_points_plain(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
+                          int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
+    nearest_points_scalar(p, g, k, n, m, near_g, to_g, near_p, to_p);
 }
 
 /* genad_data.polylines.interpolate_at: out (L, n, 2) = the points at arc lengths targets (L, n) of L polylines

@@ -25,8 +25,9 @@ def _library():
         lib = c_build.library("map_kernels")
         if lib is not None:
             i64, ptr = ctypes.c_int64, ctypes.c_void_p
-            lib.nearest_points.restype = lib.interpolate_at.restype = None
+            lib.nearest_points.restype = lib.nearest_points_plain.restype = lib.interpolate_at.restype = None
             lib.nearest_points.argtypes = [ptr, ptr, i64, i64, i64, ptr, ptr, ptr, ptr]
+            lib.nearest_points_plain.argtypes = lib.nearest_points.argtypes
             lib.interpolate_at.argtypes = [ptr, ptr, ptr, ptr, ptr, ptr, i64, i64, ptr]
         _LIBRARY.append(lib)
     return _LIBRARY[0]
@@ -42,10 +43,12 @@ def squared_distances(p: np.ndarray, g: np.ndarray) -> np.ndarray:
     return d2
 
 
-def nearest(p: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def nearest(p: np.ndarray, g: np.ndarray, plain: bool = False
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """For pairs (k, N, 2) × (k, M, 2) of float64 polylines: each p point's nearest g point (k, N) (the first at
     the minimum, as argmin) and its squared distance (k, N), then each g point's nearest p point (k, M) and its
-    squared distance (k, M); squared distances as ``squared_distances``."""
+    squared distance (k, M); squared distances as ``squared_distances``. The C code takes 4 g points at a time
+    (AVX2) where the CPU has it; ``plain`` forces its scalar loop (the same values: tests compare them)."""
     lib = _library()
     k, n, m = p.shape[0], p.shape[1], g.shape[1]
     if lib is None or k == 0 or n == 0 or m == 0:
@@ -56,8 +59,9 @@ def nearest(p: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     p, g = np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(g, dtype=np.float64)
     near_g, to_g = np.empty((k, n), np.int64), np.empty((k, n))
     near_p, to_p = np.empty((k, m), np.int64), np.empty((k, m))
-    lib.nearest_points(p.ctypes.data, g.ctypes.data, k, n, m, near_g.ctypes.data, to_g.ctypes.data,
-                       near_p.ctypes.data, to_p.ctypes.data)
+    kernel = lib.nearest_points_plain if plain else lib.nearest_points
+    kernel(p.ctypes.data, g.ctypes.data, k, n, m, near_g.ctypes.data, to_g.ctypes.data, near_p.ctypes.data,
+           to_p.ctypes.data)
     return near_g, to_g, near_p, to_p
 
 

@@ -16,15 +16,21 @@ def _exact(a: np.ndarray, b: np.ndarray) -> bool:
         np.array_equal(np.signbit(a), np.signbit(b))
 
 
-@pytest.mark.parametrize("k,n,m", [(40, 100, 100), (3, 20, 7), (1, 1, 1), (5, 2, 100), (0, 10, 10)])
-def test_nearest_points_are_those_of_the_squared_distances(k, n, m):
+@pytest.mark.parametrize("plain", [False, True])
+@pytest.mark.parametrize("k,n,m", [(40, 100, 100), (3, 20, 7), (1, 1, 1), (5, 2, 100), (0, 10, 10), (6, 9, 4),
+                                   (4, 100, 99), (4, 5, 3), (2, 3, 13)])
+def test_nearest_points_are_those_of_the_squared_distances(k, n, m, plain):
+    """Both C routes (AVX2, 4 g points at a time, where the CPU has it; the scalar loop), m a multiple of 4 or
+    not (the vector loop's tail), ties inside a vector lane and across lanes."""
     rng = np.random.default_rng(k * 1000 + n + m)
     p, g = np.round(rng.normal(0, 5, (k, n, 2)), 1), np.round(rng.normal(0, 5, (k, m, 2)), 1)  # many ties
     if k and n > 2 and m > 3:
         p[0, 2], g[0, 3] = p[0, 0], g[0, 1]
+    if k and m > 8:
+        g[-1, 8], g[-1, 5], g[-1, m - 1] = g[-1, 4], g[-1, 2], g[-1, 1]   # the same lane, other lanes, the tail
     d2 = map_kernels.squared_distances(p, g)
     expected = (d2.argmin(axis=2), d2.min(axis=2), d2.argmin(axis=1), d2.min(axis=1))
-    for got, want in zip(map_kernels.nearest(p, g), expected):
+    for got, want in zip(map_kernels.nearest(p, g, plain=plain), expected):
         assert _exact(got, want)
 
 
