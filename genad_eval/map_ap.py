@@ -77,8 +77,9 @@ _COARSE_STEP = 9
 _GATE_MARGIN_M = 0.05
 #: Shortest polyline (m) the sufficient buffer test is used for (shorter ones go to shapely).
 _GATE_MIN_LENGTH_M = 0.1
-#: Pairs per chunk of the exact Chamfer blocks (small blocks stay in cache).
-_PAIR_CHUNK = 32
+#: Pairs per chunk of the exact Chamfer and the gate (the nearest-point kernel makes no (k, N, M) block, so larger
+#: chunks only save per-chunk numpy calls; every value is per pair).
+_PAIR_CHUNK = 512
 #: Pairs per chunk of the lower bound.
 _BOUND_CHUNK = 4096
 #: Samples scored together.

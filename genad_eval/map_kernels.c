@@ -10,9 +10,10 @@
                                  numpy's argmin) and that squared distance;
      near_p (k, m), to_p (k, m): the same for each g point over the p points.
    Every d is the same IEEE expression whichever route computes it, and a minimum and the first index at it do
-   not depend on the order in which the d are visited, so the AVX2 route (4 g points at a time, each lane
-   keeping its first index at its minimum, the lanes joined by value then index) gives the scalar route's
-   results bit for bit; it is used where the CPU has AVX2 (no FMA: the build does not contract). */
+   not depend on the order in which the d are visited, so the AVX2 route (2 p points × 4 g points at a time, each
+   lane keeping its first index at its minimum, the lanes joined by value then index; each column sees the p
+   points in order) gives the scalar route's results bit for bit; it is used where the CPU has AVX2 (no FMA:
+   the build does not contract). */
 static void nearest_points_scalar(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
                                   int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
     for (int64_t i = 0; i < k; i++) {
@@ -42,6 +43,21 @@ static void nearest_points_scalar(const double *p, const double *g, int64_t k, i
 #include <immintrin.h>
 #include <stdlib.h>
 
+/* The smallest of 4 lanes' minima and the first index at it (each lane holds the first index at its own
+   minimum); inf and index 0 when no lane has a value yet. */
+__attribute__((target("avx2")))
+static double lanes_min(__m256d value, __m256d index, int64_t *at) {
+    double v[4];
+    int64_t i[4];
+    _mm256_storeu_pd(v, value);
+    _mm256_storeu_pd((double *)i, index);
+    double best = __builtin_inf();
+    *at = 0;
+    for (int l = 0; l < 4; l++)
+        if (v[l] < best || (v[l] == best && i[l] < *at)) { best = v[l]; *at = i[l]; }
+    return best;
+}
+
 __attribute__((target("avx2")))
 static int nearest_points_avx2(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
                                int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
@@ -60,12 +76,74 @@ static int nearest_points_avx2(const double *p, const double *g, int64_t k, int6
             tp[b] = inf;                       /* every d is finite, so the first row sets every column */
             np_[b] = 0;
         }
-        for (int64_t a = 0; a < n; a++) {
+        int64_t a = 0;
+        for (; a + 1 < n; a += 2) {            /* two p points at a time: the columns see a, then a + 1 */
+            const double px0 = pi[2 * a], py0 = pi[2 * a + 1], px1 = pi[2 * a + 2], py1 = pi[2 * a + 3];
+            const __m256d vx0 = _mm256_set1_pd(px0), vy0 = _mm256_set1_pd(py0);
+            const __m256d vx1 = _mm256_set1_pd(px1), vy1 = _mm256_set1_pd(py1);
+            const __m256d va0 = _mm256_castsi256_pd(_mm256_set1_epi64x(a));
+            const __m256d va1 = _mm256_castsi256_pd(_mm256_set1_epi64x(a + 1));
+            __m256d vbest0 = _mm256_set1_pd(inf), vbest1 = vbest0;
+            __m256d vat0 = _mm256_setzero_pd(), vat1 = vat0;
+            __m256i vb = _mm256_setr_epi64x(0, 1, 2, 3);
+            const __m256i four = _mm256_set1_epi64x(4);
+            for (int64_t b = 0; b < m4; b += 4) {
+                const __m256d x = _mm256_loadu_pd(gx + b), y = _mm256_loadu_pd(gy + b);
+                const __m256d bi = _mm256_castsi256_pd(vb);
+                __m256d dx = _mm256_sub_pd(vx0, x);
+                __m256d dy = _mm256_sub_pd(vy0, y);
+                __m256d d0 = _mm256_mul_pd(dx, dx);
+                __m256d e = _mm256_mul_pd(dy, dy);
+                d0 = _mm256_add_pd(d0, e);
+                dx = _mm256_sub_pd(vx1, x);
+                dy = _mm256_sub_pd(vy1, y);
+                __m256d d1 = _mm256_mul_pd(dx, dx);
+                e = _mm256_mul_pd(dy, dy);
+                d1 = _mm256_add_pd(d1, e);
+                __m256d lt = _mm256_cmp_pd(d0, vbest0, _CMP_LT_OQ);
+                vbest0 = _mm256_blendv_pd(vbest0, d0, lt);
+                vat0 = _mm256_blendv_pd(vat0, bi, lt);
+                lt = _mm256_cmp_pd(d1, vbest1, _CMP_LT_OQ);
+                vbest1 = _mm256_blendv_pd(vbest1, d1, lt);
+                vat1 = _mm256_blendv_pd(vat1, bi, lt);
+                vb = _mm256_add_epi64(vb, four);
+                __m256d col = _mm256_loadu_pd(tp + b);
+                __m256d ci = _mm256_loadu_pd((const double *)(np_ + b));
+                lt = _mm256_cmp_pd(d0, col, _CMP_LT_OQ);
+                col = _mm256_blendv_pd(col, d0, lt);
+                ci = _mm256_blendv_pd(ci, va0, lt);
+                lt = _mm256_cmp_pd(d1, col, _CMP_LT_OQ);
+                col = _mm256_blendv_pd(col, d1, lt);
+                ci = _mm256_blendv_pd(ci, va1, lt);
+                _mm256_storeu_pd(tp + b, col);
+                _mm256_storeu_pd((double *)(np_ + b), ci);
+            }
+            double best0 = lanes_min(vbest0, vat0, &ng[a]), best1 = lanes_min(vbest1, vat1, &ng[a + 1]);
+            for (int64_t b = m4; b < m; b++) {
+                double dx = px0 - gx[b];
+                double dy = py0 - gy[b];
+                double d = dx * dx;
+                double e = dy * dy;
+                d = d + e;
+                if (d < best0) { best0 = d; ng[a] = b; }
+                if (d < tp[b]) { tp[b] = d; np_[b] = a; }
+                dx = px1 - gx[b];
+                dy = py1 - gy[b];
+                d = dx * dx;
+                e = dy * dy;
+                d = d + e;
+                if (d < best1) { best1 = d; ng[a + 1] = b; }
+                if (d < tp[b]) { tp[b] = d; np_[b] = a + 1; }
+            }
+            tg[a] = best0;
+            tg[a + 1] = best1;
+        }
+        for (; a < n; a++) {
             const double px = pi[2 * a], py = pi[2 * a + 1];
             const __m256d vx = _mm256_set1_pd(px), vy = _mm256_set1_pd(py);
-            const __m256i va = _mm256_set1_epi64x(a);
-            __m256d vbest = _mm256_set1_pd(inf);
-            __m256i vat = _mm256_setzero_si256(), vb = _mm256_setr_epi64x(0, 1, 2, 3);
+            const __m256d va = _mm256_castsi256_pd(_mm256_set1_epi64x(a));
+            __m256d vbest = _mm256_set1_pd(inf), vat = _mm256_setzero_pd();
+            __m256i vb = _mm256_setr_epi64x(0, 1, 2, 3);
             const __m256i four = _mm256_set1_epi64x(4);
             for (int64_t b = 0; b < m4; b += 4) {
                 __m256d dx = _mm256_sub_pd(vx, _mm256_loadu_pd(gx + b));
@@ -75,33 +153,25 @@ static int nearest_points_avx2(const double *p, const double *g, int64_t k, int6
                 d = _mm256_add_pd(d, e);
                 __m256d lt = _mm256_cmp_pd(d, vbest, _CMP_LT_OQ);
                 vbest = _mm256_blendv_pd(vbest, d, lt);
-                vat = _mm256_castpd_si256(_mm256_blendv_pd(_mm256_castsi256_pd(vat), _mm256_castsi256_pd(vb), lt));
+                vat = _mm256_blendv_pd(vat, _mm256_castsi256_pd(vb), lt);
                 vb = _mm256_add_epi64(vb, four);
                 __m256d col = _mm256_loadu_pd(tp + b);
                 __m256d ltc = _mm256_cmp_pd(d, col, _CMP_LT_OQ);
                 _mm256_storeu_pd(tp + b, _mm256_blendv_pd(col, d, ltc));
                 __m256d ci = _mm256_loadu_pd((const double *)(np_ + b));
-                _mm256_storeu_pd((double *)(np_ + b), _mm256_blendv_pd(ci, _mm256_castsi256_pd(va), ltc));
+                _mm256_storeu_pd((double *)(np_ + b), _mm256_blendv_pd(ci, va, ltc));
             }
-            double lb[4];
-            int64_t li[4];
-            _mm256_storeu_pd(lb, vbest);
-            _mm256_storeu_si256((__m256i *)li, vat);
-            double best = inf;
-            int64_t at = 0;
-            for (int l = 0; l < 4; l++)
-                if (lb[l] < best || (lb[l] == best && li[l] < at)) { best = lb[l]; at = li[l]; }
+            double best = lanes_min(vbest, vat, &ng[a]);
             for (int64_t b = m4; b < m; b++) {
                 double dx = px - gx[b];
                 double dy = py - gy[b];
                 double d = dx * dx;
                 double e = dy * dy;
                 d = d + e;
-                if (d < best) { best = d; at = b; }
+                if (d < best) { best = d; ng[a] = b; }
                 if (d < tp[b]) { tp[b] = d; np_[b] = a; }
             }
             tg[a] = best;
-            ng[a] = at;
         }
     }
     free(gx);
