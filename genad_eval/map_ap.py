@@ -38,15 +38,17 @@ CD of those pairs: a prediction whose best pair is above it is an FP at every th
 So instead of VAD's all-pairs matrix the evaluator computes, over batches of samples at once: the gap of the
 pair's vertex bounding boxes (CD ≥ gap; only the polylines of the pairs within 1.5 m are resampled at all, by
 ``resample_groups``, which gives the points of resampling each sample's polylines together), the gap of the
-resampled points' boxes, an exact lower bound of CD from every 9th resampled point, the exact CD for the pairs
-left, and the buffer gate only for the pairs with CD ≤ 1.5 m — by a sufficient test (an interior vertex of one
+resampled points' boxes, the exact CD for the pairs left (``map_kernels.nearest``, AVX2 where the CPU has it:
+with it a coarse lower bound of CD, which removed ≈ 40 % of these pairs, cost more than it saved, so there is
+none), and the buffer gate only for the pairs with CD ≤ 1.5 m — by a sufficient test (an interior vertex of one
 polyline, which lies in its own buffer, lies inside the 2 m offset rectangle of a segment of the other, which
 lies in the other's buffer; 5 cm margin at the sides and the flat caps) and, where that test does not decide,
 by shapely's buffers. ``chamfer_matrix(..., cutoff=None)`` is the plain all-pairs matrix (VAD's), the
 reference the tests compare with. ``workers > 1`` scores batches of samples in forked processes. Measured on a
 2-core VM, one process, 1000 samples of the val-sized benchmark (50 predicted elements of 20 points kept per
 sample): ≈ 2.0 ms per sample against the sparse GT map (10 elements), ≈ 4.6 ms against the nuScenes-dense one
-(24 elements); docs/evaluation.md, Performance.
+(24 elements), before the AVX2 kernel; with it ≈ 1.6 ms against the dense map (1024 samples of the dense
+benchmark, 100 predicted, cProfile off); docs/evaluation.md, Performance.
 
 Presets: ``VAD`` (= ``GENAD`` = MapTR's logic). ``STRICT`` is the same object: the documented artefacts (Q11:
 flat-cap gating of collinear pieces, zero-length predictions never matching, argmax-only matching as in VOC)
@@ -56,7 +58,6 @@ protocols can evaluate each distinct ``MapSettings`` once.
 """
 from __future__ import annotations
 
-import math
 import multiprocessing
 from dataclasses import dataclass
 from typing import Sequence
@@ -71,8 +72,6 @@ from genad_eval.ground_truth import SampleGT
 from genad_eval.prediction_reader import worker_pool
 from genad_eval.predictions import MapPredictions
 
-#: Every how many resampled points the Chamfer lower bound takes one.
-_COARSE_STEP = 9
 #: Margin (m) of the sufficient buffer test: GEOS's buffer simplifies its input by 1 % of the radius.
 _GATE_MARGIN_M = 0.05
 #: Shortest polyline (m) the sufficient buffer test is used for (shorter ones go to shapely).
@@ -80,8 +79,6 @@ _GATE_MIN_LENGTH_M = 0.1
 #: Pairs per chunk of the exact Chamfer and the gate (the nearest-point kernel makes no (k, N, M) block, so larger
 #: chunks only save per-chunk numpy calls; every value is per pair).
 _PAIR_CHUNK = 512
-#: Pairs per chunk of the lower bound.
-_BOUND_CHUNK = 4096
 #: Samples scored together.
 _SAMPLE_BATCH = 128
 
@@ -223,46 +220,6 @@ def _gate(p: np.ndarray, g: np.ndarray, near_g: np.ndarray, near_p: np.ndarray, 
     return ok
 
 
-class _Coarse:
-    """Every ``_COARSE_STEP``-th point of polylines (n, N, 2) and how far each point is from its coarse point."""
-
-    def __init__(self, lines: np.ndarray):
-        n_points = lines.shape[1]
-        count = max(2, math.ceil((n_points - 1) / _COARSE_STEP) + 1)
-        idx = np.unique(np.round(np.linspace(0, n_points - 1, count)).astype(int))
-        self.of_point = np.abs(np.arange(n_points)[:, None] - idx[None, :]).argmin(axis=1)   # (N,) coarse slot
-        self.slot_size = np.bincount(self.of_point, minlength=len(idx)) / n_points           # (C,) share
-        self.points = lines[:, idx]                                                           # (n, C, 2)
-        self.offset = _point_norms(lines - lines[:, idx[self.of_point]])                      # (n, N)
-        starts = np.searchsorted(self.of_point, np.arange(len(idx)))                          # of_point is sorted
-        self.slot_offset = np.maximum.reduceat(self.offset, starts, axis=1)                   # (n, C) max per slot
-        self.max_offset = self.offset.max(axis=1)                                             # (n,)
-
-
-def _chamfer_lower_bound(cp: _Coarse, cg: _Coarse, a: np.ndarray, b: np.ndarray, cutoff: float) -> np.ndarray:
-    """A lower bound of CD for pairs (a[i], b[i]), exact where it is ≤ cutoff: for every point p,
-    d(p, G) ≥ d(p's coarse point, G's coarse points) − (largest distance of a G point from its coarse point)
-    − (distance of p from its coarse point). A first pass takes the largest distance within p's slot instead."""
-    pc, gc = cp.points[a], cg.points[b]
-    d = pc[:, :, None, 0] - gc[:, None, :, 0]
-    d *= d
-    dy = pc[:, :, None, 1] - gc[:, None, :, 1]
-    dy *= dy
-    d += dy
-    np.sqrt(d, out=d)                                                                      # (k, Cp, Cg)
-    dp, dg = d.min(axis=2), d.min(axis=1)                                                  # (k, Cp), (k, Cg)
-    ep, eg = cp.max_offset[a][:, None], cg.max_offset[b][:, None]
-    bound = 0.5 * ((np.maximum(dp - eg - cp.slot_offset[a], 0.0) * cp.slot_size).sum(axis=1)
-                   + (np.maximum(dg - ep - cg.slot_offset[b], 0.0) * cg.slot_size).sum(axis=1))
-    fine = np.flatnonzero(bound <= cutoff)
-    if len(fine):
-        af, bf = a[fine], b[fine]
-        to_g = np.maximum(dp[fine][:, cp.of_point] - eg[fine] - cp.offset[af], 0.0).mean(axis=1)
-        to_p = np.maximum(dg[fine][:, cg.of_point] - ep[fine] - cg.offset[bf], 0.0).mean(axis=1)
-        bound[fine] = 0.5 * (to_g + to_p)
-    return bound
-
-
 def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray, cutoff: float,
                  radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Of the candidate pairs (a, b) of polylines pred (n, N, 2), gt (m, M, 2): those with CD ≤ cutoff whose
@@ -282,12 +239,6 @@ def _close_pairs(pred: np.ndarray, gt: np.ndarray, a: np.ndarray, b: np.ndarray,
     used_p, a = np.unique(a, return_inverse=True)
     used_g, b = np.unique(b, return_inverse=True)
     pred, gt = pred[used_p], gt[used_g]
-    coarse_p, coarse_g = _Coarse(pred), _Coarse(gt)
-    keep = np.concatenate([_chamfer_lower_bound(coarse_p, coarse_g, a[s:s + _BOUND_CHUNK], b[s:s + _BOUND_CHUNK],
-                                                cutoff) <= cutoff for s in range(0, len(a), _BOUND_CHUNK)])
-    a, b = a[keep], b[keep]
-    if len(a) == 0:
-        return empty
     long_p = _point_norms(np.diff(pred, axis=1)).sum(axis=1) >= _GATE_MIN_LENGTH_M
     long_g = _point_norms(np.diff(gt, axis=1)).sum(axis=1) >= _GATE_MIN_LENGTH_M
     out_a, out_b, out_cd = [], [], []
