@@ -127,15 +127,24 @@ class MapEvaluation:
 
 # ------------------------------------------------------------------------------------------------ ground truth
 
+def _as_points(p) -> np.ndarray:
+    """``np.asarray(p, dtype=np.float64).reshape(-1, 2)``, ``p`` itself where it already is such an array (the
+    same values without two numpy calls per polyline)."""
+    if type(p) is np.ndarray and p.dtype == np.float64 and p.ndim == 2 and p.shape[1] == 2:
+        return p
+    return np.asarray(p, dtype=np.float64).reshape(-1, 2)
+
+
 def gt_map(gt: SampleGT, frame: str) -> list[tuple[int, np.ndarray]]:
     """(class id, raw polyline (P, 2)) of every GT map element of the sample on VAD's evaluation patch, in
     ``frame`` (module docstring), in the stored order: dividers, crossings, boundaries. Polylines of fewer than
     2 points (none are stored) are left out."""
     classes = np.asarray(gt.map_lidar_class, dtype=np.int64).reshape(-1)
-    lines = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in gt.map_lidar_points]
+    lines = [_as_points(p) for p in gt.map_lidar_points]
     if frame == "ego":
         m = lidar_ground2ego_ground(gt.ego2global, gt.lidar2ego)
-        lines = [p @ m[:2, :2].T + m[:2, 2] for p in lines]
+        rotation, shift = m[:2, :2].T, m[:2, 2]
+        lines = [p @ rotation + shift for p in lines]
     elif frame != "lidar":
         raise ValueError(f"unknown frame {frame!r}")
     return [(int(c), p) for c, p in zip(classes, lines) if len(p) >= 2]
@@ -313,7 +322,7 @@ def resample_groups(groups: Sequence[Sequence[np.ndarray]], n: int, select: np.n
     its ``bincount`` of the segment lengths too), and the search on the axis is made per group. Tested against
     ``resample_polylines`` for equality (tests/genad_eval/test_map_ap.py).
     """
-    lines = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for group in groups for p in group]
+    lines = [_as_points(p) for group in groups for p in group]
     n_lines = len(lines)
     if n_lines == 0:
         return np.zeros((0, n, 2))
@@ -439,7 +448,7 @@ def _kept_predictions(pred: MapPredictions | None, settings: MapSettings) -> lis
     order = np.argsort(-score, kind="stable")
     if settings.top_k is not None:
         order = order[:settings.top_k]
-    lines = [(int(i), np.asarray(pred.points[i], dtype=np.float64).reshape(-1, 2)) for i in order]
+    lines = [(int(i), _as_points(pred.points[i])) for i in order]
     return [(int(pred.label[i]), float(score[i]), line) for i, line in lines if len(line) >= settings.min_points]
 
 
