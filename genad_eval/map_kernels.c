@@ -14,6 +14,16 @@
    lane keeping its first index at its minimum, the lanes joined by value then index; each column sees the p
    points in order) gives the scalar route's results bit for bit; it is used where the CPU has AVX2 (no FMA:
    the build does not contract). */
+/* (px - gx)² + (py - gy)², as numpy computes it: dx·dx and dy·dy, then their sum (no FMA: the build does not
+   contract). */
+static inline double squared_distance(double px, double py, double gx, double gy) {
+    double dx = px - gx;
+    double dy = py - gy;
+    double d = dx * dx;
+    double e = dy * dy;
+    return d + e;
+}
+
 static void nearest_points_scalar(const double *p, const double *g, int64_t k, int64_t n, int64_t m,
                                   int64_t *near_g, double *to_g, int64_t *near_p, double *to_p) {
     for (int64_t i = 0; i < k; i++) {
@@ -25,11 +35,7 @@ static void nearest_points_scalar(const double *p, const double *g, int64_t k, i
             double best = 0.0;
             int64_t at = 0;
             for (int64_t b = 0; b < m; b++) {
-                double dx = px - gi[2 * b];
-                double dy = py - gi[2 * b + 1];
-                double d = dx * dx;
-                double e = dy * dy;
-                d = d + e;
+                double d = squared_distance(px, py, gi[2 * b], gi[2 * b + 1]);
                 if (b == 0 || d < best) { best = d; at = b; }
                 if (a == 0 || d < tp[b]) { tp[b] = d; np_[b] = a; }
             }
@@ -120,18 +126,10 @@ static int nearest_points_avx2(const double *p, const double *g, int64_t k, int6
             }
             double best0 = lanes_min(vbest0, vat0, &ng[a]), best1 = lanes_min(vbest1, vat1, &ng[a + 1]);
             for (int64_t b = m4; b < m; b++) {
-                double dx = px0 - gx[b];
-                double dy = py0 - gy[b];
-                double d = dx * dx;
-                double e = dy * dy;
-                d = d + e;
+                double d = squared_distance(px0, py0, gx[b], gy[b]);
                 if (d < best0) { best0 = d; ng[a] = b; }
                 if (d < tp[b]) { tp[b] = d; np_[b] = a; }
-                dx = px1 - gx[b];
-                dy = py1 - gy[b];
-                d = dx * dx;
-                e = dy * dy;
-                d = d + e;
+                d = squared_distance(px1, py1, gx[b], gy[b]);
                 if (d < best1) { best1 = d; ng[a + 1] = b; }
                 if (d < tp[b]) { tp[b] = d; np_[b] = a + 1; }
             }
@@ -163,11 +161,7 @@ static int nearest_points_avx2(const double *p, const double *g, int64_t k, int6
             }
             double best = lanes_min(vbest, vat, &ng[a]);
             for (int64_t b = m4; b < m; b++) {
-                double dx = px - gx[b];
-                double dy = py - gy[b];
-                double d = dx * dx;
-                double e = dy * dy;
-                d = d + e;
+                double d = squared_distance(px, py, gx[b], gy[b]);
                 if (d < best) { best = d; ng[a] = b; }
                 if (d < tp[b]) { tp[b] = d; np_[b] = a; }
             }
