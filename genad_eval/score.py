@@ -67,16 +67,14 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
         seconds: dict = {}
         if "plan" in predictions.sections:
             t0 = time.perf_counter()
-            section["planning"] = run("planning", p.planning, planning.evaluate_planning,
-                                      [(g, s.plan) for g, s in samples])
+            section["planning"] = cache[("planning", p.planning)]
             seconds["planning"] = took("planning", p.planning, t0)
         if "agents" in predictions.sections:
-            pairs = [(g, s.agents) for g, s in samples]
             t0 = time.perf_counter()
-            section["motion"] = run("motion", p.motion, motion.evaluate_motion, pairs)
+            section["motion"] = cache[("motion", p.motion)]
             seconds["motion"] = took("motion", p.motion, t0)
             t0 = time.perf_counter()
-            section["detection"] = run("detection", p.detection, detection.evaluate_detection, pairs)
+            section["detection"] = cache[("detection", p.detection)]
             seconds["detection"] = took("detection", p.detection, t0)
         if "map" in predictions.sections:
             t0 = time.perf_counter()
@@ -88,8 +86,6 @@ def score(predictions: Predictions, gt: dict[str, SampleGT], protocols: Sequence
     return report
 
 
-_SECTION_FUNCTIONS = {"planning": planning.evaluate_planning, "motion": motion.evaluate_motion,
-                      "detection": detection.evaluate_detection}
 #: The sections whose evaluations of several settings share work: evaluated for all settings at once.
 _MANY = {"planning": planning.evaluate_planning_many, "motion": motion.evaluate_motion_many,
          "detection": detection.evaluate_detection_many}
@@ -139,8 +135,6 @@ def _sections_in_parallel(predictions: Predictions, samples, protocols: Sequence
     for section, settings in evaluations:
         if section == "map":
             jobs += [(section, settings, span) for span in map_ap.batch_spans(len(samples))]
-        elif section not in _MANY:
-            jobs.append((section, settings, None))
     for section, settings in together.items():      # one job each: every settings at once (_MANY)
         if settings:
             jobs.append((section, settings, None))
@@ -179,10 +173,8 @@ def _run_job(job: tuple[int, tuple]) -> tuple[int, tuple[object, float]]:
     t0 = time.perf_counter()
     if section == "map":
         result = map_ap.score_batch(pairs["map"], frame, settings, span)
-    elif section in _MANY:
-        result = _MANY[section](pairs[section], frame, settings)
     else:
-        result = _SECTION_FUNCTIONS[section](pairs[section], frame, settings)
+        result = _MANY[section](pairs[section], frame, settings)
     return index, (result, time.perf_counter() - t0)
 
 
