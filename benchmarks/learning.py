@@ -67,6 +67,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1, help="data-loader processes")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="a model or train.* setting for every run (repeatable), e.g. geometry.image_hw=192,320")
     args = parser.parse_args()
 
     from cli.model import build_configs
@@ -83,7 +85,7 @@ def main() -> None:
     for name in args.variants:
         run = args.out / f"run-{name}"
         stop = args.steps if name == "genad" else args.ablation_steps
-        model_cfg, train_cfg = build_configs("tiny", (), VARIANTS[name],
+        model_cfg, train_cfg = build_configs("tiny", args.settings, VARIANTS[name],
                                              {"steps": args.steps, "batch_size": args.batch_size,
                                               "workers": args.workers, "seed": args.seed,
                                               "ckpt_every": args.ablation_steps}, None)
@@ -114,7 +116,7 @@ def main() -> None:
     settings = (f"tiny, GenAD {args.steps} steps, ablations {args.ablation_steps} steps of the same schedule, "
                 f"global batch {args.batch_size}, seed {args.seed}, world "
                 f"{args.train_scenes}+ train / {args.val_scenes}+ val scenes × {args.keyframes} keyframes at "
-                f"{args.image_size}")
+                f"{args.image_size}" + (f", settings {' '.join(args.settings)}" if args.settings else ""))
     lines = ["# Learning benchmark", "", settings, "", table, "", "| run | steps | wall s | CPU s |", "|---|---|---|---|"]
     lines += [f"| {k} | {v['steps']} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |" for k, v in timing.items()]
     (args.out / "learning.md").write_text("\n".join(lines) + "\n")
