@@ -132,3 +132,28 @@ def lidar_ground2ego_ground(ego2global: np.ndarray, lidar2ego: np.ndarray) -> np
     yaw) to the ego ground-plane frame (the ego pose's global (x, y) and yaw: the frame of the shards' maps)."""
     ego2global = np.asarray(ego2global, dtype=np.float64)
     return np.linalg.inv(ground_matrix(ego2global)) @ ground_matrix(ego2global @ np.asarray(lidar2ego, np.float64))
+
+
+# ---------------------------------------------------------------------------------------------- many at once
+
+def transform_matrices(translations: np.ndarray, rotations_wxyz: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`transform_matrix` (``inverse=False``): translations (N, 3) and quaternions (N, 4)
+    [w, x, y, z] → 4x4 SE(3) matrices (N, 4, 4) [R | t], the same operations as one call per row."""
+    t = np.asarray(translations, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((len(t), 4, 4))
+    out[:, :3, :3] = quaternions_to_matrices(rotations_wxyz)
+    out[:, :3, 3] = t
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def rigid_inverses(matrices: np.ndarray) -> np.ndarray:
+    """[Rᵀ | −Rᵀt] (N, 4, 4) of 4x4 rigid transforms [R | t] (N, 4, 4): per matrix the products of
+    ``transform_matrix(..., inverse=True)`` (a 3x3 · 3 product per row)."""
+    m = np.asarray(matrices, dtype=np.float64).reshape(-1, 4, 4)
+    rt = m[:, :3, :3].transpose(0, 2, 1)
+    out = np.zeros_like(m)
+    out[:, :3, :3] = rt
+    out[:, :3, 3] = -(rt @ m[:, :3, 3:4])[:, :, 0]
+    out[:, 3, 3] = 1.0
+    return out

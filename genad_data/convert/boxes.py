@@ -83,13 +83,15 @@ class SceneBoxes:
         attribute_names = [r["name"] for r in tables.records["attribute"]]
         self.attributes = [attribute_names[a] if a >= 0 else "" for a in ann.attribute[rows].tolist()]
         self.visibility = ann.visibility[rows].tolist()
-        self.sizes = ann.size_wlh_m[rows].tolist()
+        self.size_array = ann.size_wlh_m[rows]
         self.lidar_pts = ann.num_lidar_pts[rows].tolist()
         self.radar_pts = ann.num_radar_pts[rows].tolist()
         self.instances = [ann.instance_token[i] for i in rows.tolist()]
 
-    def columns(self, k: int, ego2global: np.ndarray) -> dict:
-        """The ``box_*`` columns of the k-th sample, whose keyframe ego pose is ``ego2global`` (4x4 ego → global)."""
+    def columns(self, k: int, ego2global: np.ndarray, as_arrays: bool = False) -> dict:
+        """The ``box_*`` columns of the k-th sample, whose keyframe ego pose is ``ego2global`` (4x4 ego → global).
+        ``as_arrays``: the float and mask columns as numpy arrays (N, ...) (the same values; what
+        ``genad_data.convert.shard_table`` builds a column from without Python floats)."""
         self.tables.check_sample(self.samples[k])  # a bad annotation of the sample (lenient load): skipped
         a, b = int(self.bounds[k]), int(self.bounds[k + 1])
         rows = self.rows[a:b]
@@ -106,21 +108,32 @@ class SceneBoxes:
         future_poses = np.zeros((b - a, NUM_FUTURE, 4))
         future_poses[valid] = _poses_in(self.future_centers[fa:fb], self.future_rotations[fa:fb], global2ego)
         velocities_ego = (self.velocities[a:b] @ global2ego[:3, :3].T)[:, :2]
+        arrays = {
+            "box_center_m": current[:, :3],
+            "box_size_wlh_m": self.size_array[a:b],
+            "box_yaw_rad": current[:, 3],
+            "box_velocity_mps": velocities_ego,
+            "box_future_poses": future_poses[:, :, [0, 1, 3]].reshape(b - a, 3 * NUM_FUTURE),
+            "box_future_mask": valid,
+            "box_future_z_m": future_poses[:, :, 2],
+        }
+        if not as_arrays:
+            arrays = {name: value.tolist() for name, value in arrays.items()}
         return {
             "box_category": categories,
             "box_label": [_LABEL_OF.get(CATEGORY_TO_DETECTION.get(c, ""), -1) for c in categories],
             "box_attribute": self.attributes[a:b],
             "box_visibility": self.visibility[a:b],
-            "box_center_m": current[:, :3].tolist(),
-            "box_size_wlh_m": self.sizes[a:b],
-            "box_yaw_rad": current[:, 3].tolist(),
-            "box_velocity_mps": velocities_ego.tolist(),
+            "box_center_m": arrays["box_center_m"],
+            "box_size_wlh_m": arrays["box_size_wlh_m"],
+            "box_yaw_rad": arrays["box_yaw_rad"],
+            "box_velocity_mps": arrays["box_velocity_mps"],
             "box_num_lidar_pts": self.lidar_pts[a:b],
             "box_num_radar_pts": self.radar_pts[a:b],
             "box_instance_token": self.instances[a:b],
-            "box_future_poses": future_poses[:, :, [0, 1, 3]].reshape(b - a, 3 * NUM_FUTURE).tolist(),
-            "box_future_mask": valid.tolist(),
-            "box_future_z_m": future_poses[:, :, 2].tolist(),
+            "box_future_poses": arrays["box_future_poses"],
+            "box_future_mask": arrays["box_future_mask"],
+            "box_future_z_m": arrays["box_future_z_m"],
         }
 
 

@@ -16,6 +16,8 @@ import numpy as np
 
 from genad_data.classes import CAMERA_CHANNELS
 from genad_data.convert.ego import keyframe_sample_data, record_transform, table_path
+from genad_data.frames import rigid_inverses, transform_matrices
+from genad_data.nuscenes.fields import vector_column
 from genad_data.nuscenes.paths import inside
 from genad_data.nuscenes.tables import DatasetError, NuScenesTables
 
@@ -111,6 +113,101 @@ def camera_columns(tables: NuScenesTables, sample: dict, ego2global: np.ndarray,
         columns["ego2img"].append((ego2pixels @ _rigid_inverse(cam_ego2global) @ ego2global).ravel().tolist())
         columns["cam_timestamp_us"].append(int(sd["timestamp"]))
     return columns
+
+
+class SceneCameras:
+    """``camera_columns`` of every keyframe of a scene, the projections of the whole scene computed at once.
+
+    A keyframe whose camera records all read (its 6 keyframe sample_data, their calibrations — checked once per
+    record, ``tables.memo`` — their ego poses, checked in bulk, and their image sizes) takes the batched path:
+    every exposure's ego → global and ``ego2img`` are multiplied for the scene together (the same products, in
+    the same order, as ``camera_columns``; the values are bit for bit those of ``camera_columns``), and
+    ``cam_intrinsic`` / ``cam2ego`` / ``ego2img`` are numpy arrays (6, 9) / (6, 16) / (6, 16) (row-major; what
+    ``genad_data.convert.shard_table`` builds a column from). The images (with ``read_images``) are read and
+    checked per keyframe, camera after camera. Any other keyframe, and every keyframe when ``image_scale``
+    is not 1, goes through ``camera_columns`` itself, which raises its first problem.
+    """
+
+    def __init__(self, tables: NuScenesTables, samples: list[dict], ego2global: list[np.ndarray | None],
+                 image_scale: float = 1.0, read_images: bool = True, verify_images: str = "header"):
+        """``ego2global``: the keyframe ego pose (4x4 ego → global) of each sample, None where it does not read."""
+        if verify_images not in VERIFY_IMAGES:
+            raise ValueError(f"verify_images must be one of {', '.join(VERIFY_IMAGES)}, got {verify_images!r}")
+        if not (math.isfinite(image_scale) and image_scale > 0.0):
+            raise ValueError(f"image_scale must be a positive number, got {image_scale!r}")
+        self.tables, self.samples, self.ego2global = tables, samples, ego2global
+        self.image_scale, self.read_images, self.verify_images = image_scale, read_images, verify_images
+        records = {k: _camera_records(tables, s) for k, s in enumerate(samples)
+                   if image_scale == 1.0 and ego2global[k] is not None}
+        records = {k: r for k, r in records.items() if r is not None}
+        poses = [pose for k in records for _, _, pose in records[k]]
+        translations, ok_t = vector_column([p.get("translation") for p in poses], 3)
+        rotations, ok_r = vector_column([p.get("rotation") for p in poses], 4, quaternion=True)
+        # the bulk check and ``is_quaternion`` sum the squares differently: a norm near the limit is left to it
+        ok = (ok_t & ok_r & (np.einsum("ij,ij->i", rotations, rotations) > _SAFE_QUATERNION_NORM2)).reshape(-1, 6)
+        self._row: dict[int, int] = {}             # keyframe → its block of 6 rows in the arrays below
+        keep = []
+        for i, k in enumerate(records):
+            if ok[i].all():
+                self._row[k] = len(keep)
+                keep.append(i)
+        self._records = {k: records[k] for k in self._row}
+        rows = (np.asarray(keep, dtype=np.intp)[:, None] * 6 + np.arange(6)).ravel()
+        calibrations = [calib for k in self._row for _, calib, _ in records[k]]
+        cam_ego2global = transform_matrices(translations[rows], rotations[rows])
+        keyframe = np.stack([ego2global[k] for k in self._row for _ in range(6)]) if rows.size else np.zeros((0, 4, 4))
+        ego2pixels = np.stack([c[2] for c in calibrations]) if calibrations else np.zeros((0, 4, 4))
+        self._ego2img = (ego2pixels @ rigid_inverses(cam_ego2global) @ keyframe).reshape(-1, 16)
+        self._cam2ego = np.stack([c[0].ravel() for c in calibrations]) if calibrations else np.zeros((0, 16))
+        self._intrinsic = np.stack([c[1].ravel() for c in calibrations]) if calibrations else np.zeros((0, 9))
+
+    def columns(self, k: int) -> dict:
+        """``camera_columns`` of the k-th sample."""
+        if k not in self._row:
+            return camera_columns(self.tables, self.samples[k], self.ego2global[k], self.image_scale,
+                                  read_images=self.read_images, verify_images=self.verify_images)
+        records = self._records[k]
+        jpegs = []
+        for sd, calib, _ in records:
+            if self.read_images:
+                size = (sd["width"], sd["height"])
+                jpegs.append(_image(self.tables, sd, size, calib[1], 1.0, self.verify_images)[0])
+            else:
+                jpegs.append(b"")
+        a = 6 * self._row[k]
+        return {"cam_channel": list(CAMERA_CHANNELS), "cam_jpeg": jpegs,
+                "cam_width": [sd["width"] for sd, _, _ in records], "cam_height": [sd["height"] for sd, _, _ in records],
+                "cam_intrinsic": self._intrinsic[a:a + 6], "cam2ego": self._cam2ego[a:a + 6],
+                "ego2img": self._ego2img[a:a + 6], "cam_timestamp_us": [int(sd["timestamp"]) for sd, _, _ in records]}
+
+
+#: Quaternions whose squared norm is below this are checked by ``camera_columns`` one by one.
+_SAFE_QUATERNION_NORM2 = 1e-20
+
+
+def _camera_records(tables: NuScenesTables, sample: dict) -> list[tuple[dict, tuple, dict]] | None:
+    """(sample_data, ``_calibration``, ego_pose record) of the sample's cameras (``CAMERA_CHANNELS`` order), or
+    None if one of them does not read (missing, a bad calibration, a bad image size): ``camera_columns`` then
+    says why."""
+    channels = tables.sample_data_by_channel.get(sample["token"], {})
+    sample_data, ego_poses = tables.by_token["sample_data"], tables.by_token["ego_pose"]
+    out = []
+    for channel in CAMERA_CHANNELS:
+        sd = sample_data.get(channels.get(channel))
+        pose = ego_poses.get(sd["ego_pose_token"]) if sd is not None else None
+        if pose is None or not all(_is_size(sd.get(f)) for f in ("width", "height")):
+            return None
+        try:
+            calibration = _calibration(tables, sd["calibrated_sensor_token"])
+        except DatasetError:
+            return None
+        out.append((sd, calibration, pose))
+    return out
+
+
+def _is_size(value: object) -> bool:
+    """What ``_image_size`` accepts: a positive int (not a bool)."""
+    return type(value) is int and value > 0
 
 
 def ego2img(intrinsic: np.ndarray, cam2ego: np.ndarray, cam_ego2global: np.ndarray,

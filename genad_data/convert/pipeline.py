@@ -31,14 +31,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-import pyarrow as pa
 import pyarrow.parquet as pq
 
 from genad_data.atomic_io import replace, swap_folders, write_json
 from genad_data.classes import CAMERA_CHANNELS, LIDAR_CHANNEL, LOCATIONS
 from genad_data.convert.boxes import SceneBoxes
-from genad_data.convert.cameras import VERIFY_IMAGES, camera_columns
+from genad_data.convert.cameras import VERIFY_IMAGES, SceneCameras
 from genad_data.convert.ego import ScenePoses, ego_columns
+from genad_data.convert.shard_table import rows_table
 from genad_data.convert.vector_map import LocationMap
 from genad_data.nuscenes.can_bus import CanBus
 from genad_data.nuscenes.map_expansion import MapExpansion
@@ -178,7 +178,8 @@ def scene_samples(tables: NuScenesTables, scene: dict) -> list[dict]:
 
 
 def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
-    """Rows of one scene and the samples skipped (with reasons)."""
+    """Rows of one scene and the samples skipped (with reasons). The heavy numeric columns are numpy arrays
+    (``genad_data.convert.shard_table``: ``rows_table`` builds the table from their buffers)."""
     tables, cfg = ctx.tables, ctx.cfg
     samples = scene_samples(tables, scene)
     location = tables.get("log", scene["log_token"])["location"]
@@ -188,12 +189,14 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
     rows, skipped = [], []
     poses = ScenePoses(tables, samples)
     boxes = SceneBoxes(tables, samples)
+    cameras = SceneCameras(tables, samples, poses.ego2global, cfg.image_scale, read_images=cfg.include_images,
+                           verify_images=cfg.verify_images)
     # the maps of every keyframe whose pose reads (the others fail in their ego columns first)
     readable = [k for k in range(len(samples)) if poses.ego2global[k] is not None and poses.lidar2ego[k] is not None]
     maps = dict(zip(readable, lmap.scene_map_columns([poses.ego2global[k] for k in readable],
-                                                     [poses.lidar2ego[k] for k in readable])))
+                                                     [poses.lidar2ego[k] for k in readable], as_arrays=True)))
     try:                                   # the PDMS route follows the logged path: it needs every pose
-        routes, route_error = lmap.route.scene_columns(poses.all_ego2global()), None
+        routes, route_error = lmap.route.scene_columns(poses.all_ego2global(), as_arrays=True), None
     except DatasetError as exc:
         routes, route_error = None, exc
     for k, sample in enumerate(samples):
@@ -203,9 +206,8 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
                    "prev_sample_token": sample["prev"], "next_sample_token": sample["next"], "split": split}
             row.update(ego_columns(tables, samples, k, can, poses))
             ego2global = poses.ego2global[k]
-            row.update(camera_columns(tables, sample, ego2global, cfg.image_scale, read_images=cfg.include_images,
-                                      verify_images=cfg.verify_images))
-            row.update(boxes.columns(k, ego2global))
+            row.update(cameras.columns(k))
+            row.update(boxes.columns(k, ego2global, as_arrays=True))
             row.update(maps[k])
             if route_error is not None:
                 raise route_error
@@ -245,7 +247,7 @@ def _convert_shard(job: tuple[int, list[str]]) -> dict:
                     t1 = time.process_time()
                     rows_cpu += t1 - t0
                 if rows:
-                    writer.write_table(pa.Table.from_pylist(rows, schema=SCHEMA))
+                    writer.write_table(rows_table(rows, SCHEMA))
                 write_cpu += time.process_time() - t1
                 n_rows += len(rows)
                 skipped_samples.extend(skipped)

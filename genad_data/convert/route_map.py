@@ -148,16 +148,18 @@ class RouteMap:
         return self._columns_many(poses, [self._lane_at_memo(*p) for p in poses], [0])[0]
 
     def scene_columns(self, ego2global_scene: Sequence[np.ndarray],
-                      keyframes: Sequence[int] | None = None) -> list[dict]:
+                      keyframes: Sequence[int] | None = None, as_arrays: bool = False) -> list[dict]:
         """``columns(ego2global_scene, k)`` for each ``k`` of ``keyframes`` (default: every keyframe of the scene),
-        in that order."""
+        in that order. ``as_arrays``: ``pdms_route_m`` as a float64 (N, 2) array (the same values; what
+        ``genad_data.convert.shard_table`` builds a column from without Python floats)."""
         poses = np.array([ground_pose(m) for m in ego2global_scene]).reshape(-1, 3)
         found = [self._lane_at_memo(*p) for p in poses]
-        return self._columns_many(poses, found, range(len(poses)) if keyframes is None else keyframes)
+        return self._columns_many(poses, found, range(len(poses)) if keyframes is None else keyframes, as_arrays)
 
-    def _columns_many(self, poses: np.ndarray, found: list[int | None], keyframes: Sequence[int]) -> list[dict]:
+    def _columns_many(self, poses: np.ndarray, found: list[int | None], keyframes: Sequence[int],
+                      as_arrays: bool = False) -> list[dict]:
         """The columns of each of ``keyframes`` (indices into ``poses``: x, y, yaw of a scene's keyframes in time
-        order; ``found``: the lane of each, ``lane_at``)."""
+        order; ``found``: the lane of each, ``lane_at``); ``as_arrays`` as in ``scene_columns``."""
         keyframes = list(keyframes)
         if not keyframes:
             return []
@@ -174,7 +176,7 @@ class RouteMap:
             out.append({"pdms_drivable_wkb": drivable[j], "pdms_intersection_wkb": intersections[j],
                         "pdms_lane_wkb": lane_wkb, "pdms_lane_is_connector": lane_connector,
                         "pdms_lane_on_route": [i in route_lanes for i in kept],
-                        "pdms_route_m": patches[j].to_local(route).tolist() if len(route) else []})
+                        "pdms_route_m": _route_value(patches[j], route, as_arrays)})
         return out
 
     def _clipped_lanes(self, areas: np.ndarray,
@@ -344,6 +346,14 @@ class RouteMap:
         pts = np.concatenate([self._lanes[i].centreline[:, :2] for i in sequence])
         keep = np.r_[True, np.any(np.abs(np.diff(pts, axis=0)) > 1e-6, axis=1)]
         return pts[keep]
+
+
+def _route_value(patch: LocalPatch, route: np.ndarray, as_array: bool) -> np.ndarray | list:
+    """The route (global (N, 2)) in the patch's local frame: a (N, 2) array, or nested lists."""
+    if not len(route):
+        return np.zeros((0, 2)) if as_array else []
+    local = patch.to_local(route)
+    return local if as_array else local.tolist()
 
 
 class _Chain:

@@ -353,15 +353,17 @@ class LocationMap:
         return self.scene_map_columns([ego2global], [lidar2ego])[0]
 
     def scene_map_columns(self, ego2global_scene: Sequence[np.ndarray],
-                          lidar2ego_scene: Sequence[np.ndarray]) -> list[dict]:
+                          lidar2ego_scene: Sequence[np.ndarray], as_arrays: bool = False) -> list[dict]:
         """``map_columns(ego2global_scene[k], lidar2ego_scene[k])`` for every k, in order, the map queried for
-        all the keyframes at once (any keyframes: the values of one do not depend on the others)."""
+        all the keyframes at once (any keyframes: the values of one do not depend on the others). ``as_arrays``:
+        each element of the ``*_points_m`` columns is a float64 (P, 2) array (the same values; what
+        ``genad_data.convert.shard_table`` builds a column from without Python floats)."""
         patches = []
         for ego2global, lidar2ego in zip(ego2global_scene, lidar2ego_scene, strict=True):
             ego2global = np.asarray(ego2global, dtype=np.float64)
             patches += [ego_patch(ego2global), vad_patch(ego2global @ np.asarray(lidar2ego, dtype=np.float64)),
                         bevplanner_patch(ego2global)]
-        classes, points = self._elements(patches, as_lists=True)
+        classes, points = self._elements(patches, as_lists=not as_arrays)
         n = len(_COLUMN_PREFIXES)
         return [{key: value for j, prefix in enumerate(_COLUMN_PREFIXES)
                  for key, value in ((f"{prefix}_class", classes[n * k + j]), (f"{prefix}_points_m", points[n * k + j]))}

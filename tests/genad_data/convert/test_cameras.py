@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from genad_data.classes import CAMERA_CHANNELS
-from genad_data.convert.cameras import camera_columns, jpeg_size, read_image_bytes
+from genad_data.convert.cameras import SceneCameras, camera_columns, jpeg_size, read_image_bytes
 from genad_data.convert.ego import keyframe_ego2global
 from genad_data.nuscenes.tables import DatasetError
 from tests.genad_data.convert.test_ego import (
@@ -151,6 +151,37 @@ def test_without_reading_images_only_the_bytes_are_left_out(dataset, scale):
     assert cols["cam_width"] == [round(1600 * scale)] * 6 and cols["cam_height"] == [round(900 * scale)] * 6
     np.testing.assert_allclose(np.reshape(cols["cam_intrinsic"][0], (3, 3)),
                                np.diag([scale, scale, 1.0]) @ np.array(INTRINSIC))
+
+
+def _plain(columns: dict) -> dict:
+    return {name: np.asarray(v).tolist() if isinstance(v, np.ndarray) else v for name, v in columns.items()}
+
+
+@pytest.mark.parametrize("read_images", [True, False])
+def test_scene_cameras_give_the_values_of_camera_columns_bit_for_bit(dataset, read_images):
+    _, tables, sample = dataset
+    ego2global = keyframe_ego2global(tables, sample)
+    scene = SceneCameras(tables, [sample], [ego2global], read_images=read_images).columns(0)
+    assert isinstance(scene["ego2img"], np.ndarray) and scene["ego2img"].shape == (6, 16)   # the batched path
+    one = camera_columns(tables, sample, ego2global, read_images=read_images)
+    assert tuple(scene) == CAM_COLUMNS and _plain(scene) == one
+
+
+def test_scene_cameras_leave_a_keyframe_with_a_bad_record_to_camera_columns(dataset):
+    ds, tables, sample = dataset
+    sd = tables.get("sample_data", tables.sample_data_by_channel[sample["token"]]["CAM_BACK_LEFT"])
+    pose = tables.get("ego_pose", sd["ego_pose_token"])
+    sd["width"], good = 0, pose["rotation"]
+    with pytest.raises(DatasetError, match="'width' must be a positive integer"):
+        SceneCameras(tables, [sample], [keyframe_ego2global(tables, sample)]).columns(0)
+    pose["rotation"] = [0.0, 0.0, 0.0, 0.0]       # the pose is read before the size, as camera_columns does
+    with pytest.raises(DatasetError) as err:
+        SceneCameras(tables, [sample], [keyframe_ego2global(tables, sample)]).columns(0)
+    assert "ego_pose.json" in str(err.value) and repr(sd["ego_pose_token"]) in str(err.value)
+    assert "'rotation'" in str(err.value)
+    sd["width"], pose["rotation"] = 1600, good
+    assert isinstance(SceneCameras(tables, [sample], [keyframe_ego2global(tables, sample)]).columns(0)["cam2ego"],
+                      np.ndarray)
 
 
 # ============================================================================ safety: files and JPEG headers
