@@ -88,10 +88,12 @@ class SceneBoxes:
         self.radar_pts = ann.num_radar_pts[rows].tolist()
         self.instances = [ann.instance_token[i] for i in rows.tolist()]
 
-    def columns(self, k: int, ego2global: np.ndarray, as_arrays: bool = False) -> dict:
+    def columns(self, k: int, ego2global: np.ndarray, as_arrays: bool = False,
+                global2ego: np.ndarray | None = None) -> dict:
         """The ``box_*`` columns of the k-th sample, whose keyframe ego pose is ``ego2global`` (4x4 ego → global).
         ``as_arrays``: the float and mask columns as numpy arrays (N, ...) (the same values; what
-        ``genad_data.convert.shard_table`` builds a column from without Python floats)."""
+        ``genad_data.convert.shard_table`` builds a column from without Python floats). ``global2ego``:
+        ``np.linalg.inv(ego2global)`` if already known (``ScenePoses.global2ego``)."""
         self.tables.check_sample(self.samples[k])  # a bad annotation of the sample (lenient load): skipped
         a, b = int(self.bounds[k]), int(self.bounds[k + 1])
         rows = self.rows[a:b]
@@ -101,7 +103,8 @@ class SceneBoxes:
         for i, name in enumerate(categories):
             if name is None:     # a category that is missing: the record lookup names it
                 self.tables.category_of(self.ann[int(rows[i])])
-        global2ego = np.linalg.inv(np.asarray(ego2global, dtype=np.float64))
+        if global2ego is None:
+            global2ego = np.linalg.inv(np.asarray(ego2global, dtype=np.float64))
         current = _poses_in(self.centers[a:b], self.rotations[a:b], global2ego)
         valid = self.valid[a:b]
         fa, fb = int(self.future_bounds[k]), int(self.future_bounds[k + 1])

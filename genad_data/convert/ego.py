@@ -121,13 +121,22 @@ class ScenePoses:
                 raise self._errors[(name, j)]
         return {j: getattr(self, name)[j] for j in indices}
 
+    def global2ego(self, k: int) -> np.ndarray:
+        """``np.linalg.inv`` of keyframe k's ego pose (4x4 global → ego), inverted for the whole scene at once
+        (the same LAPACK solve per matrix); the keyframe's pose must read."""
+        if not hasattr(self, "_inverses"):
+            readable = [j for j, m in enumerate(self.ego2global) if m is not None]
+            inverses = np.linalg.inv(np.stack([self.ego2global[j] for j in readable])) if readable else []
+            self._inverses = dict(zip(readable, inverses))
+        return self._inverses[k]
+
     def all_ego2global(self) -> list[np.ndarray]:
         """Every keyframe's ego pose; raises the first bad one's error."""
         return list(self.window("ego2global", range(len(self.ego2global))).values())
 
 
 def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, can: PoseMessages | None,
-                poses: ScenePoses | None = None) -> dict:
+                poses: ScenePoses | None = None, as_arrays: bool = False) -> dict:
     """The ego columns of ``scene_samples[k]`` (the scene's samples in time order).
 
     * ``ego2global`` / ``lidar2ego``: 4x4 row-major of the LIDAR_TOP keyframe's ego pose / calibration.
@@ -143,7 +152,9 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
     * ``can_bus``: VAD's 18 values after its dataset's overwrite, see ``can_bus_vector``.
     * ``driving_command``: VAD's rule, see ``driving_command``.
 
-    ``poses``: the scene's ``ScenePoses`` (read here when not given).
+    ``poses``: the scene's ``ScenePoses`` (read here when not given). ``as_arrays``: the pose, history, future
+    and ``future_ego2ego`` columns as numpy arrays (the same values, row-major; what
+    ``genad_data.convert.shard_table`` builds a column from without Python floats).
     """
     n = len(scene_samples)
     if not 0 <= k < n:
@@ -155,10 +166,11 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
     poses = poses if poses is not None else ScenePoses(tables, scene_samples)
     ego2global = poses.window("ego2global", window)
     lidar2ego = poses.window("lidar2ego", window)
-    global2ego = np.linalg.inv(ego2global[k])
+    global2ego = poses.global2ego(k)
+    relative = _relative_matrices(global2ego, ego2global)
 
-    history, history_mask = _relative_poses(global2ego, ego2global, range(k - NUM_HISTORY, k))
-    future, future_mask = _relative_poses(global2ego, ego2global, range(k + 1, k + NUM_FUTURE + 1))
+    history, history_mask = _relative_poses(global2ego, ego2global, range(k - NUM_HISTORY, k), relative)
+    future, future_mask = _relative_poses(global2ego, ego2global, range(k + 1, k + NUM_FUTURE + 1), relative)
 
     times_s = _timestamps_s(tables, [scene_samples[j] for j in window])
     if can is not None:
@@ -169,21 +181,28 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
         dynamics = np.zeros(9)
         source = STATE_FROM_POSES
 
-    lidar2global = {j: ego2global[j] @ lidar2ego[j] for j in window}
+    lidar2global = dict(zip(window, np.stack([ego2global[j] for j in window])    # one stacked 4x4 product each
+                            @ np.stack([lidar2ego[j] for j in window])))
     path = lidar_future_path(lidar2global[k], [lidar2global[j] for j in range(k + 1, hi + 1)])
+    matrices = {"ego2global": ego2global[k], "lidar2ego": lidar2ego[k], "ego_history_poses": history,
+                "ego_future_poses": future,
+                "future_ego2ego": _relative_transforms(global2ego, ego2global, range(k + 1, k + NUM_FUTURE + 1),
+                                                       relative)}
+    if not as_arrays:
+        matrices = {name: m.ravel().tolist() for name, m in matrices.items()}
     return {
-        "ego2global": ego2global[k].ravel().tolist(),
-        "lidar2ego": lidar2ego[k].ravel().tolist(),
+        "ego2global": matrices["ego2global"],
+        "lidar2ego": matrices["lidar2ego"],
         "ego_velocity_mps": [float(v) for v in velocity],
         "ego_acceleration_mps2": [float(a) for a in acceleration],
         "ego_yaw_rate_radps": float(yaw_rate),
         "ego_state_source": source,
         "can_bus": can_bus_vector(tables, keyframe_ego_pose(tables, sample), dynamics),
-        "ego_history_poses": history.ravel().tolist(),
+        "ego_history_poses": matrices["ego_history_poses"],
         "ego_history_mask": history_mask,
-        "ego_future_poses": future.ravel().tolist(),
+        "ego_future_poses": matrices["ego_future_poses"],
         "ego_future_mask": future_mask,
-        "future_ego2ego": _relative_transforms(global2ego, ego2global, range(k + 1, k + NUM_FUTURE + 1)),
+        "future_ego2ego": matrices["future_ego2ego"],
         "driving_command": driving_command(path),
     }
 
@@ -204,21 +223,34 @@ def _timestamps_s(tables: NuScenesTables, samples: Sequence[dict]) -> list[float
     return out
 
 
-def _relative_transforms(global2ego: np.ndarray, ego2global: dict[int, np.ndarray], indices: range) -> list[float]:
-    """The 4x4 transforms (row-major, flattened) of the samples ``indices`` into the current ego frame, identity
-    for a sample outside the scene."""
-    out = [global2ego @ ego2global[j] if j in ego2global else np.eye(4) for j in indices]
-    return np.concatenate([m.ravel() for m in out]).tolist()
+def _relative_matrices(global2ego: np.ndarray, ego2global: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """``{j: global2ego @ ego2global[j]}`` (4x4 sample j's ego → the current ego), multiplied in one stacked
+    matmul (the same 4x4 product per matrix)."""
+    indices = list(ego2global)
+    return dict(zip(indices, global2ego @ np.stack([ego2global[j] for j in indices]))) if indices else {}
 
 
-def _relative_poses(global2ego: np.ndarray, ego2global: dict[int, np.ndarray],
-                    indices: range) -> tuple[np.ndarray, list[bool]]:
-    """(len(indices), 3) poses (x, y, yaw) of the samples ``indices`` in the current ego frame, and the mask."""
+def _relative_transforms(global2ego: np.ndarray, ego2global: dict[int, np.ndarray], indices: range,
+                         relative: dict[int, np.ndarray] | None = None) -> np.ndarray:
+    """The 4x4 transforms (row-major, flattened: (16·len(indices),)) of the samples ``indices`` into the current
+    ego frame, identity for a sample outside the scene. ``relative``: ``_relative_matrices`` if known."""
+    relative = relative if relative is not None else _relative_matrices(global2ego, ego2global)
+    return np.concatenate([relative[j].ravel() if j in relative else _IDENTITY for j in indices])
+
+
+_IDENTITY = np.eye(4).ravel()
+
+
+def _relative_poses(global2ego: np.ndarray, ego2global: dict[int, np.ndarray], indices: range,
+                    relative: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, list[bool]]:
+    """(len(indices), 3) poses (x, y, yaw) of the samples ``indices`` in the current ego frame, and the mask.
+    ``relative``: ``_relative_matrices`` if known."""
+    relative = relative if relative is not None else _relative_matrices(global2ego, ego2global)
     poses = np.zeros((len(indices), 3))
     mask = [False] * len(indices)
     for i, j in enumerate(indices):
-        if j in ego2global:
-            poses[i] = ground_pose(global2ego @ ego2global[j])
+        if j in relative:
+            poses[i] = ground_pose(relative[j])
             mask[i] = True
     return poses, mask
 

@@ -204,10 +204,10 @@ def _scene_rows(ctx: _Context, scene: dict) -> tuple[list[dict], list[dict]]:
             row = {"sample_token": sample["token"], "scene_token": scene["token"], "scene_name": scene["name"],
                    "location": location, "timestamp_us": int(sample["timestamp"]), "index_in_scene": k,
                    "prev_sample_token": sample["prev"], "next_sample_token": sample["next"], "split": split}
-            row.update(ego_columns(tables, samples, k, can, poses))
+            row.update(ego_columns(tables, samples, k, can, poses, as_arrays=True))
             ego2global = poses.ego2global[k]
             row.update(cameras.columns(k))
-            row.update(boxes.columns(k, ego2global, as_arrays=True))
+            row.update(boxes.columns(k, ego2global, as_arrays=True, global2ego=poses.global2ego(k)))
             row.update(maps[k])
             if route_error is not None:
                 raise route_error
