@@ -161,6 +161,7 @@ class LossConfig:
     plan_collision_radius_m: float = 3.0
     plan_direction_radius_m: float = 2.0
     score_threshold: float = 0.5      # predicted agents / map elements used by the planning losses
+    bev_heatmap: float = 0.0          # not GenAD: an auxiliary BEV centre-heatmap loss (genad_model.bev_heatmap); 0: off
 
 
 @dataclass(frozen=True)

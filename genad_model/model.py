@@ -29,10 +29,12 @@ from torch import nn
 from genad_model.backbone import ImageBackbone
 from genad_model.batch import Batch
 from genad_model.bev_encoder import BEVEncoder
+from genad_model.bev_heatmap import BEVHeatmapHead
 from genad_model.box_coding import decode_boxes
 from genad_model.config import GenADConfig
 from genad_model.detection_head import AgentDecoder, DetectionOutput
 from genad_model.future_labels import future_labels
+from genad_model.losses.bev_heatmap import heatmap_loss, heatmap_targets
 from genad_model.losses.detection import detection_loss
 from genad_model.losses.kl import kl_loss
 from genad_model.losses.map import map_loss
@@ -95,6 +97,7 @@ class GenAD(nn.Module):
         self.scene = SceneInteraction(config)
         self.prior = TrajectoryPrior(config) if config.trajectory.trajectory_prior else None
         self.generator = TrajectoryGenerator(config)
+        self.bev_heatmap = BEVHeatmapHead(config) if config.loss.bev_heatmap > 0 else None
 
     def image_features(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 6, 3, H, W) normalised images → (B, 6, D, h, w) FPN features."""
@@ -159,6 +162,9 @@ class GenAD(nn.Module):
         if targets is not None:
             det_losses, assignments = detection_loss(detection, targets, cfg)
             losses.update(det_losses)
+            if self.bev_heatmap is not None:
+                heatmap = heatmap_targets(targets.boxes, targets.labels, cfg.geometry, cfg.detection.num_classes)
+                losses["bev.heatmap"] = cfg.loss.bev_heatmap * heatmap_loss(self.bev_heatmap(bev), heatmap)
             losses.update(map_loss(map_out, targets, cfg))
             future = future_labels(assignments, targets, detection.tokens.shape[1], cfg)
 

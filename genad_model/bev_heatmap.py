@@ -1,0 +1,33 @@
+"""An optional auxiliary head: per-class object-centre heatmaps on the BEV (CenterNet / CenterPoint style).
+
+Not part of GenAD: it exists for short CPU runs (``loss.bev_heatmap > 0``), where the agent queries, whose
+reference points do not depend on the image, find objects only slowly. The heatmap loss asks every BEV cell
+whether an object's centre lies in it, so the BEV learns where the objects are. With the default weight 0
+(every preset) the head is not built, and the network and its state dict are GenAD's.
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from genad_model.config import GenADConfig
+
+#: Initial foreground probability of every cell (CenterNet's bias prior).
+PRIOR_PROBABILITY = 0.1
+
+
+class BEVHeatmapHead(nn.Module):
+    """``forward(bev)``: bev (B, bev_h·bev_w, D) → logits (B, num_classes, bev_h, bev_w); rows index x (forward),
+    columns y (left), as the BEV grid."""
+
+    def __init__(self, config: GenADConfig):
+        super().__init__()
+        self.geometry, dim = config.geometry, config.dim
+        self.net = nn.Sequential(nn.Conv2d(dim, dim, 3, padding=1), nn.ReLU(inplace=True),
+                                 nn.Conv2d(dim, config.detection.num_classes, 1))
+        nn.init.constant_(self.net[-1].bias, -float(torch.log(torch.tensor((1 - PRIOR_PROBABILITY) / PRIOR_PROBABILITY))))
+
+    def forward(self, bev: torch.Tensor) -> torch.Tensor:
+        b, _, d = bev.shape
+        grid = bev.transpose(1, 2).reshape(b, d, self.geometry.bev_h, self.geometry.bev_w)
+        return self.net(grid)
