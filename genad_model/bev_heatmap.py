@@ -7,6 +7,8 @@ whether an object's centre lies in it, so the BEV learns where the objects are. 
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -25,7 +27,7 @@ class BEVHeatmapHead(nn.Module):
         self.geometry, dim = config.geometry, config.dim
         self.net = nn.Sequential(nn.Conv2d(dim, dim, 3, padding=1), nn.ReLU(inplace=True),
                                  nn.Conv2d(dim, config.detection.num_classes, 1))
-        nn.init.constant_(self.net[-1].bias, -float(torch.log(torch.tensor((1 - PRIOR_PROBABILITY) / PRIOR_PROBABILITY))))
+        nn.init.constant_(self.net[-1].bias, -math.log((1 - PRIOR_PROBABILITY) / PRIOR_PROBABILITY))
 
     def forward(self, bev: torch.Tensor) -> torch.Tensor:
         b, _, d = bev.shape

@@ -111,33 +111,25 @@ class SceneBoxes:
         future_poses = np.zeros((b - a, NUM_FUTURE, 4))
         future_poses[valid] = _poses_in(self.future_centers[fa:fb], self.future_rotations[fa:fb], global2ego)
         velocities_ego = (self.velocities[a:b] @ global2ego[:3, :3].T)[:, :2]
-        arrays = {
+        columns = {
+            "box_category": categories,
+            "box_label": [_LABEL_OF.get(CATEGORY_TO_DETECTION.get(c, ""), -1) for c in categories],
+            "box_attribute": self.attributes[a:b],
+            "box_visibility": self.visibility[a:b],
             "box_center_m": current[:, :3],
             "box_size_wlh_m": self.size_array[a:b],
             "box_yaw_rad": current[:, 3],
             "box_velocity_mps": velocities_ego,
+            "box_num_lidar_pts": self.lidar_pts[a:b],
+            "box_num_radar_pts": self.radar_pts[a:b],
+            "box_instance_token": self.instances[a:b],
             "box_future_poses": future_poses[:, :, [0, 1, 3]].reshape(b - a, 3 * NUM_FUTURE),
             "box_future_mask": valid,
             "box_future_z_m": future_poses[:, :, 2],
         }
         if not as_arrays:
-            arrays = {name: value.tolist() for name, value in arrays.items()}
-        return {
-            "box_category": categories,
-            "box_label": [_LABEL_OF.get(CATEGORY_TO_DETECTION.get(c, ""), -1) for c in categories],
-            "box_attribute": self.attributes[a:b],
-            "box_visibility": self.visibility[a:b],
-            "box_center_m": arrays["box_center_m"],
-            "box_size_wlh_m": arrays["box_size_wlh_m"],
-            "box_yaw_rad": arrays["box_yaw_rad"],
-            "box_velocity_mps": arrays["box_velocity_mps"],
-            "box_num_lidar_pts": self.lidar_pts[a:b],
-            "box_num_radar_pts": self.radar_pts[a:b],
-            "box_instance_token": self.instances[a:b],
-            "box_future_poses": arrays["box_future_poses"],
-            "box_future_mask": arrays["box_future_mask"],
-            "box_future_z_m": arrays["box_future_z_m"],
-        }
+            columns = {name: v.tolist() if isinstance(v, np.ndarray) else v for name, v in columns.items()}
+        return columns
 
 
 def _flag(flags: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -195,19 +195,15 @@ def _camera_records(tables: NuScenesTables, sample: dict) -> list[tuple[dict, tu
     for channel in CAMERA_CHANNELS:
         sd = sample_data.get(channels.get(channel))
         pose = ego_poses.get(sd["ego_pose_token"]) if sd is not None else None
-        if pose is None or not all(_is_size(sd.get(f)) for f in ("width", "height")):
+        if pose is None:
             return None
         try:
+            _image_size(tables, sd)
             calibration = _calibration(tables, sd["calibrated_sensor_token"])
         except DatasetError:
             return None
         out.append((sd, calibration, pose))
     return out
-
-
-def _is_size(value: object) -> bool:
-    """What ``_image_size`` accepts: a positive int (not a bool)."""
-    return type(value) is int and value > 0
 
 
 def ego2img(intrinsic: np.ndarray, cam2ego: np.ndarray, cam_ego2global: np.ndarray,

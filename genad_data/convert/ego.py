@@ -10,6 +10,7 @@ converters share: malformed translations / quaternions raise ``DatasetError`` na
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -124,11 +125,13 @@ class ScenePoses:
     def global2ego(self, k: int) -> np.ndarray:
         """``np.linalg.inv`` of keyframe k's ego pose (4x4 global → ego), inverted for the whole scene at once
         (the same LAPACK solve per matrix); the keyframe's pose must read."""
-        if not hasattr(self, "_inverses"):
-            readable = [j for j, m in enumerate(self.ego2global) if m is not None]
-            inverses = np.linalg.inv(np.stack([self.ego2global[j] for j in readable])) if readable else []
-            self._inverses = dict(zip(readable, inverses))
         return self._inverses[k]
+
+    @functools.cached_property
+    def _inverses(self) -> dict[int, np.ndarray]:
+        readable = [j for j, m in enumerate(self.ego2global) if m is not None]
+        inverses = np.linalg.inv(np.stack([self.ego2global[j] for j in readable])) if readable else []
+        return dict(zip(readable, inverses))
 
     def all_ego2global(self) -> list[np.ndarray]:
         """Every keyframe's ego pose; raises the first bad one's error."""
@@ -166,11 +169,10 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
     poses = poses if poses is not None else ScenePoses(tables, scene_samples)
     ego2global = poses.window("ego2global", window)
     lidar2ego = poses.window("lidar2ego", window)
-    global2ego = poses.global2ego(k)
-    relative = _relative_matrices(global2ego, ego2global)
+    relative = _relative_matrices(poses.global2ego(k), ego2global)
 
-    history, history_mask = _relative_poses(global2ego, ego2global, range(k - NUM_HISTORY, k), relative)
-    future, future_mask = _relative_poses(global2ego, ego2global, range(k + 1, k + NUM_FUTURE + 1), relative)
+    history, history_mask = _relative_poses(relative, range(k - NUM_HISTORY, k))
+    future, future_mask = _relative_poses(relative, range(k + 1, k + NUM_FUTURE + 1))
 
     times_s = _timestamps_s(tables, [scene_samples[j] for j in window])
     if can is not None:
@@ -184,27 +186,24 @@ def ego_columns(tables: NuScenesTables, scene_samples: Sequence[dict], k: int, c
     lidar2global = dict(zip(window, np.stack([ego2global[j] for j in window])    # one stacked 4x4 product each
                             @ np.stack([lidar2ego[j] for j in window])))
     path = lidar_future_path(lidar2global[k], [lidar2global[j] for j in range(k + 1, hi + 1)])
-    matrices = {"ego2global": ego2global[k], "lidar2ego": lidar2ego[k], "ego_history_poses": history,
-                "ego_future_poses": future,
-                "future_ego2ego": _relative_transforms(global2ego, ego2global, range(k + 1, k + NUM_FUTURE + 1),
-                                                       relative)}
-    if not as_arrays:
-        matrices = {name: m.ravel().tolist() for name, m in matrices.items()}
-    return {
-        "ego2global": matrices["ego2global"],
-        "lidar2ego": matrices["lidar2ego"],
+    columns = {
+        "ego2global": ego2global[k],
+        "lidar2ego": lidar2ego[k],
         "ego_velocity_mps": [float(v) for v in velocity],
         "ego_acceleration_mps2": [float(a) for a in acceleration],
         "ego_yaw_rate_radps": float(yaw_rate),
         "ego_state_source": source,
         "can_bus": can_bus_vector(tables, keyframe_ego_pose(tables, sample), dynamics),
-        "ego_history_poses": matrices["ego_history_poses"],
+        "ego_history_poses": history,
         "ego_history_mask": history_mask,
-        "ego_future_poses": matrices["ego_future_poses"],
+        "ego_future_poses": future,
         "ego_future_mask": future_mask,
-        "future_ego2ego": matrices["future_ego2ego"],
+        "future_ego2ego": _relative_transforms(relative, range(k + 1, k + NUM_FUTURE + 1)),
         "driving_command": driving_command(path),
     }
+    if not as_arrays:
+        columns = {name: v.ravel().tolist() if isinstance(v, np.ndarray) else v for name, v in columns.items()}
+    return columns
 
 
 def _timestamps_s(tables: NuScenesTables, samples: Sequence[dict]) -> list[float]:
@@ -230,22 +229,18 @@ def _relative_matrices(global2ego: np.ndarray, ego2global: dict[int, np.ndarray]
     return dict(zip(indices, global2ego @ np.stack([ego2global[j] for j in indices]))) if indices else {}
 
 
-def _relative_transforms(global2ego: np.ndarray, ego2global: dict[int, np.ndarray], indices: range,
-                         relative: dict[int, np.ndarray] | None = None) -> np.ndarray:
+def _relative_transforms(relative: dict[int, np.ndarray], indices: range) -> np.ndarray:
     """The 4x4 transforms (row-major, flattened: (16·len(indices),)) of the samples ``indices`` into the current
-    ego frame, identity for a sample outside the scene. ``relative``: ``_relative_matrices`` if known."""
-    relative = relative if relative is not None else _relative_matrices(global2ego, ego2global)
+    ego frame (``relative``: ``_relative_matrices``), identity for a sample outside the scene."""
     return np.concatenate([relative[j].ravel() if j in relative else _IDENTITY for j in indices])
 
 
 _IDENTITY = np.eye(4).ravel()
 
 
-def _relative_poses(global2ego: np.ndarray, ego2global: dict[int, np.ndarray], indices: range,
-                    relative: dict[int, np.ndarray] | None = None) -> tuple[np.ndarray, list[bool]]:
-    """(len(indices), 3) poses (x, y, yaw) of the samples ``indices`` in the current ego frame, and the mask.
-    ``relative``: ``_relative_matrices`` if known."""
-    relative = relative if relative is not None else _relative_matrices(global2ego, ego2global)
+def _relative_poses(relative: dict[int, np.ndarray], indices: range) -> tuple[np.ndarray, list[bool]]:
+    """(len(indices), 3) poses (x, y, yaw) of the samples ``indices`` in the current ego frame (``relative``:
+    ``_relative_matrices``), and the mask."""
     poses = np.zeros((len(indices), 3))
     mask = [False] * len(indices)
     for i, j in enumerate(indices):

@@ -49,7 +49,7 @@ def _from_numpy(values: list, dtype: pa.DataType) -> pa.Array | None:
         k = dtype.list_size
         if any(v.size != k for v in values):
             return None
-        flat = np.concatenate([v.ravel() for v in values]) if values else np.zeros(0)
+        flat = np.concatenate([v.ravel() for v in values])
         return pa.FixedSizeListArray.from_arrays(pa.array(flat, type=dtype.value_type), type=dtype)
     if not pa.types.is_list(dtype):
         return None
@@ -67,14 +67,14 @@ def _from_numpy(values: list, dtype: pa.DataType) -> pa.Array | None:
     if _primitive(inner):
         if any(v.ndim != 1 for v in values):
             return None
-        flat = np.concatenate(values) if values else np.zeros(0)
+        flat = np.concatenate(values)
         lengths = [len(v) for v in values]
         return pa.ListArray.from_arrays(_offsets(lengths), pa.array(flat, type=inner), type=dtype)
     if pa.types.is_fixed_size_list(inner) and _primitive(inner.value_type):
         k = inner.list_size
         if any(v.ndim != 2 or v.shape[1] != k for v in values):
             return None
-        flat = np.concatenate([v.ravel() for v in values]) if values else np.zeros(0)
+        flat = np.concatenate([v.ravel() for v in values])
         items = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=inner.value_type), type=inner)
         return pa.ListArray.from_arrays(_offsets([len(v) for v in values]), items, type=dtype)
     return None
