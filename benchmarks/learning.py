@@ -7,8 +7,11 @@ ablations and the blind baselines beside it (a benchmark: it prints numbers, it 
 Builds (once; reused when present) a v1.0-trainval-style synthetic world with at least 40 train and 10 val
 scenes, converts it, trains GenAD-tiny and the ablations w/o E→A, w/o TPM, w/o LFTG for ``--steps`` each (same
 seed, same batches), predicts the val split with the prior mean, and scores everything with the genad and vad
-protocols next to constant velocity and the ego-MLP. Writes ``OUT/learning.md`` (the table, settings and times)
-and ``OUT/learning.json``.
+protocols next to constant velocity and the ego-MLP. With ``--holdout-scenes N`` (default 40) it also scores every
+final checkpoint and the baselines on a held-out world: N other drives through the same town (``genad-data synth
+--simulation-offset``, all in one val split), where more of the situations occur that only ten val scenes may
+miss (a queue behind a car stopped at a stop line, where constant velocity collides). Writes ``OUT/learning.md``
+(the tables, settings and times) and ``OUT/learning.json``.
 """
 from __future__ import annotations
 
@@ -53,6 +56,31 @@ def build_world(out: Path, train_scenes: int, val_scenes: int, keyframes: int, i
     return shards
 
 
+def build_holdout(out: Path, offset: int, scenes: int, keyframes: int, image_size: str, workers: int) -> Path:
+    """``out/holdout/shards``: ``scenes`` drives through the training world's town that it does not hold (simulation
+    offset = the training world's scene count), every scene in the val split."""
+    from genad_data.convert.pipeline import ConvertConfig, convert
+    from genad_data.nuscenes.splits import splits_document
+    from genad_data.synth.generate import SynthConfig, scene_names, synthesize
+
+    root = out / "holdout"
+    shards = root / "shards"
+    if (shards / "manifest.json").exists():
+        return shards
+    w, h = (int(v) for v in image_size.split("x"))
+    t0 = time.perf_counter()
+    synthesize(SynthConfig(out_dir=root / "nuscenes", version="v1.0-trainval", num_scenes=scenes,
+                           keyframes_per_scene=keyframes, image_width=w, image_height=h, workers=workers,
+                           simulation_offset=offset))
+    names = sorted(n for ns in scene_names("v1.0-trainval", scenes).values() for n in ns)
+    splits = root / "splits-all-val.json"
+    splits.write_text(json.dumps(splits_document({"val": names}), indent=1))
+    convert(ConvertConfig(dataroot=root / "nuscenes", out_dir=shards, version="v1.0-trainval", workers=workers,
+                          splits_file=splits), progress=False)
+    print(f"held-out world: {scenes} scenes (drives {offset}…{offset + scenes - 1}) in {time.perf_counter() - t0:.0f} s")
+    return shards
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("learning_out"))
@@ -67,6 +95,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1, help="data-loader processes")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--holdout-scenes", type=int, default=40,
+                        help="scenes of the held-out world every final checkpoint is also scored on (0: none)")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="a model or train.* setting for every run (repeatable), e.g. geometry.image_hw=192,320")
     args = parser.parse_args()
@@ -80,8 +110,12 @@ def main() -> None:
     from genad_model.training.predict import PredictSettings, load_model, predict_to_file
 
     shards = build_world(args.out, args.train_scenes, args.val_scenes, args.keyframes, args.image_size, 2)
+    holdout = None
+    if args.holdout_scenes > 0:
+        world_scenes = json.loads((shards / "manifest.json").read_text())["source"]["tables"]["scene"]
+        holdout = build_holdout(args.out, world_scenes, args.holdout_scenes, args.keyframes, args.image_size, 2)
     protocols = ["genad", "vad"]
-    reports, timing = {}, {}
+    reports, held_out, timing = {}, {}, {}
     for name in args.variants:
         run = args.out / f"run-{name}"
         stop = args.steps if name == "genad" else args.ablation_steps
@@ -103,15 +137,23 @@ def main() -> None:
             predict_to_file(model, shards, path, PredictSettings(split="val"),
                             prediction_meta(model.config, shards, int(ckpt["step"]), str(ckpt_path), "mean"))
             reports[label] = score_file(path, shards, "val", protocols)
+            if holdout is not None and step == stop:
+                path = args.out / f"holdout-{name}-{step}.json"
+                predict_to_file(model, holdout, path, PredictSettings(split="val"),
+                                prediction_meta(model.config, holdout, int(ckpt["step"]), str(ckpt_path), "mean"))
+                held_out[label] = score_file(path, holdout, "val", protocols)
         timing[NAMES[name]] = seconds
         print(f"{NAMES[name]}: {seconds['wall_s']:.0f} s wall, {seconds['cpu_s']:.0f} CPU-s")
     for label, name in (("constant velocity", "constant-velocity"), ("ego-MLP", "ego-mlp")):
-        path = args.out / f"predictions-{name}.json"
-        if name == "ego-mlp":
-            write_ego_mlp(shards, path, seed=args.seed)
-        else:
-            write_baseline(name, shards, path)
-        reports[label] = score_file(path, shards, "val", protocols)
+        for target, prefix, into in ((shards, "predictions", reports), (holdout, "holdout", held_out)):
+            if target is None:
+                continue
+            path = args.out / f"{prefix}-{name}.json"
+            if name == "ego-mlp":                        # fitted on the training world's train split
+                write_ego_mlp(target, path, seed=args.seed, train_shards_path=shards)
+            else:
+                write_baseline(name, target, path)
+            into[label] = score_file(path, target, "val", protocols)
     table = comparison_table(reports, protocols)
     settings = (f"tiny, GenAD {args.steps} steps, ablations {args.ablation_steps} steps of the same schedule, "
                 f"global batch {args.batch_size}, seed {args.seed}, world "
@@ -119,10 +161,14 @@ def main() -> None:
                 f"{args.image_size}" + (f", settings {' '.join(args.settings)}" if args.settings else ""))
     lines = ["# Learning benchmark", "", settings, "", table, "", "| run | steps | wall s | CPU s |", "|---|---|---|---|"]
     lines += [f"| {k} | {v['steps']} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |" for k, v in timing.items()]
+    if held_out:
+        lines += ["", f"## Held-out world: {args.holdout_scenes} other drives through the same town (val split of "
+                  "`holdout/shards`)", "", comparison_table(held_out, protocols)]
     (args.out / "learning.md").write_text("\n".join(lines) + "\n")
     (args.out / "learning.json").write_text(json.dumps({"settings": vars(args) | {"out": str(args.out)},
                                                         "timing": timing,
-                                                        "reports": {k: _plain(v) for k, v in reports.items()}},
+                                                        "reports": {k: _plain(v) for k, v in reports.items()},
+                                                        "holdout": {k: _plain(v) for k, v in held_out.items()}},
                                                        indent=1, default=str))
     print("\n".join(lines))
 

@@ -41,9 +41,13 @@ def main() -> None:
 @click.option("--sweep-blobs", is_flag=True,
               help="With --sweeps: write their files too (LIDAR_TOP ray cast per sweep: slow; camera JPEGs unless "
                    "--no-images; empty radar clouds).")
+@click.option("--simulation-offset", default=0, show_default=True,
+              help="Simulate scene i as drive offset+i: K gives other drives through the same town as the first K "
+                   "scenes of a world without it (a held-out test world).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def synth(out: Path, num_scenes: int, seed: int, keyframes_per_scene: int, location: str, image_size: str,
-          no_images: bool, version: str, workers: int, sweeps: bool, sweep_blobs: bool, quiet: bool) -> None:
+          no_images: bool, version: str, workers: int, sweeps: bool, sweep_blobs: bool, simulation_offset: int,
+          quiet: bool) -> None:
     """Write a synthetic driving dataset to OUT, laid out exactly like nuScenes.
 
     A procedural town (multi-lane roads, intersections, crosswalks, sidewalks) with traffic, pedestrians
@@ -56,7 +60,8 @@ def synth(out: Path, num_scenes: int, seed: int, keyframes_per_scene: int, locat
     try:
         cfg = SynthConfig(out_dir=out, version=version, num_scenes=num_scenes, keyframes_per_scene=keyframes_per_scene,
                           seed=seed, location=location, image_width=width, image_height=height,
-                          write_images=not no_images, workers=workers, sweeps=sweeps, sweep_blobs=sweep_blobs)
+                          write_images=not no_images, workers=workers, sweeps=sweeps, sweep_blobs=sweep_blobs,
+                          simulation_offset=simulation_offset)
     except ValueError as exc:
         raise click.UsageError(str(exc)) from None
     summary = synthesize(cfg, progress=not quiet)

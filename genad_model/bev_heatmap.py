@@ -33,3 +33,17 @@ class BEVHeatmapHead(nn.Module):
         b, _, d = bev.shape
         grid = bev.transpose(1, 2).reshape(b, d, self.geometry.bev_h, self.geometry.bev_w)
         return self.net(grid)
+
+
+def heatmap_peaks(logits: torch.Tensor, count: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``count`` highest local maxima of heatmap logits (B, K, H, W), highest first, without gradients.
+
+    A cell is a local maximum when its probability is the largest of its 3×3 neighbourhood in its class; the others
+    are suppressed (CenterNet's max-pool NMS). Returns (scores (B, count) sigmoid probabilities, classes (B, count),
+    cells (B, count) row-major indices row·W + column into the BEV grid, rows along x)."""
+    b, k, h, w = logits.shape
+    with torch.no_grad():
+        heat = logits.detach().sigmoid()
+        peak = heat == torch.nn.functional.max_pool2d(heat, 3, stride=1, padding=1)
+        scores, flat = (heat * peak).flatten(1).topk(count, dim=1)
+    return scores, torch.div(flat, h * w, rounding_mode="floor"), flat % (h * w)

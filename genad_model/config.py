@@ -78,6 +78,9 @@ class DetectionConfig:
     ffn_dim: int = 512
     dropout: float = 0.1
     num_classes: int = len(DETECTION_CLASSES)
+    # "learned": GenAD's learned query table. "heatmap" (not GenAD; needs loss.bev_heatmap > 0): each query starts
+    # at one of the top-`queries` peaks of the BEV centre heatmap (TransFusion style, genad_model.bev_heatmap)
+    query_init: Literal["learned", "heatmap"] = "learned"
 
 
 @dataclass(frozen=True)
@@ -187,6 +190,13 @@ class GenADConfig:
                              f"the instance state size 2 × dim = {2 * self.dim}")
         if self.dim % self.bev.heads or self.dim % self.detection.heads or self.dim % self.interaction.heads:
             raise ValueError(f"dim {self.dim} must be divisible by every attention head count")
+        if self.detection.query_init == "heatmap" and self.loss.bev_heatmap <= 0:
+            raise ValueError("detection.query_init = 'heatmap' starts the agent queries at the BEV heatmap's peaks, "
+                             "which needs the heatmap head: set loss.bev_heatmap > 0 (e.g. 1.0)")
+        if self.detection.query_init == "heatmap" and \
+                self.detection.queries > self.detection.num_classes * self.geometry.bev_h * self.geometry.bev_w:
+            raise ValueError(f"detection.queries ({self.detection.queries}) exceeds the BEV heatmap's "
+                             f"classes × cells ({self.detection.num_classes * self.geometry.bev_h * self.geometry.bev_w})")
 
     def replace(self, **changes) -> GenADConfig:
         """A copy with top-level fields replaced; nested ones via e.g. ``trajectory=dataclasses.replace(...)``."""

@@ -3,6 +3,11 @@
 Box codes follow ``genad_model.box_coding`` (centres in metres, ego frame). Each layer refines the queries'
 normalised reference (x̂, ŷ, ẑ) with its own regression branch; the refined reference is detached before the
 next layer, as in Deformable DETR's iterative box refinement.
+
+Where the queries start: GenAD's learned table (``detection.query_init = "learned"``: the same reference points
+for every image), or, not GenAD, the peaks of the BEV centre heatmap (``"heatmap"``, TransFusion's query
+initialisation): query q starts at the centre of the q-th highest peak's cell, its content is the BEV feature of
+that cell plus an embedding of the peak's class, its position an MLP of (x̂, ŷ).
 """
 from __future__ import annotations
 
@@ -11,6 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from genad_model.bev_heatmap import heatmap_peaks
 from genad_model.box_coding import CODE_DIM
 from genad_model.branches import classification_branch, regression_branch
 from genad_model.config import GenADConfig
@@ -34,13 +40,18 @@ class DetectionOutput:
 
 
 class AgentDecoder(nn.Module):
-    """``forward(bev)``: bev (B, bev_h·bev_w, D) → ``DetectionOutput`` with Q = ``config.detection.queries``."""
+    """``forward(bev, heatmap_logits)``: bev (B, bev_h·bev_w, D) → ``DetectionOutput`` with
+    Q = ``config.detection.queries``; ``heatmap_logits`` (B, num_classes, bev_h, bev_w) is required with
+    ``query_init = "heatmap"`` and ignored otherwise."""
 
     def __init__(self, config: GenADConfig) -> None:
         super().__init__()
         det, dim = config.detection, config.dim
         self.dim, self.geometry = dim, config.geometry
-        self.query_table = nn.Embedding(det.queries, 2 * dim)       # [positional | content]
+        self.queries = det.queries
+        self.from_heatmap = det.query_init == "heatmap"
+        if not self.from_heatmap:
+            self.query_table = nn.Embedding(det.queries, 2 * dim)   # [positional | content]
         self.reference_proj = nn.Linear(dim, 3)
         self.layers = nn.ModuleList(PerceptionDecoderLayer(dim, det.heads, det.points, det.ffn_dim, det.dropout)
                                     for _ in range(det.layers))
@@ -48,14 +59,34 @@ class AgentDecoder(nn.Module):
         self.reg_branches = nn.ModuleList(regression_branch(dim, CODE_DIM) for _ in range(det.layers))
         nn.init.xavier_uniform_(self.reference_proj.weight)
         nn.init.zeros_(self.reference_proj.bias)
+        if self.from_heatmap:
+            self.class_embedding = nn.Embedding(det.num_classes, dim)
+            self.position_mlp = nn.Sequential(nn.Linear(2, dim), nn.ReLU(inplace=True), nn.Linear(dim, dim))
 
-    def forward(self, bev: torch.Tensor) -> DetectionOutput:
-        check_bev(bev, self.dim, self.geometry)
+    def initial_queries(self, bev: torch.Tensor,
+                        heatmap_logits: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(query_pos (B, Q, D), query (B, Q, D), reference (B, Q, 3) normalised (x̂, ŷ, ẑ)) before layer 0."""
         b = bev.shape[0]
+        if not self.from_heatmap:
+            query_pos, query = self.query_table.weight[None].expand(b, -1, -1).split(self.dim, dim=-1)
+            return query_pos, query, self.reference_proj(query_pos).sigmoid()
         geo = self.geometry
-        table = self.query_table.weight[None].expand(b, -1, -1)
-        query_pos, query = table.split(self.dim, dim=-1)
-        reference = self.reference_proj(query_pos).sigmoid()       # (B, Q, 3) = (x̂, ŷ, ẑ)
+        expected = (b, self.class_embedding.num_embeddings, geo.bev_h, geo.bev_w)
+        if heatmap_logits is None or tuple(heatmap_logits.shape) != expected:
+            got = None if heatmap_logits is None else tuple(heatmap_logits.shape)
+            raise ValueError(f"detection.query_init = 'heatmap' needs heatmap_logits of shape {expected}, got {got}")
+        _, classes, cells = heatmap_peaks(heatmap_logits, self.queries)
+        rows = torch.div(cells, geo.bev_w, rounding_mode="floor")
+        xy_hat = torch.stack([(rows + 0.5) / geo.bev_h, (cells % geo.bev_w + 0.5) / geo.bev_w], -1).to(bev.dtype)
+        query_pos = self.position_mlp(xy_hat)
+        query = bev.gather(1, cells[..., None].expand(-1, -1, self.dim)) + self.class_embedding(classes)
+        z_hat = self.reference_proj(query_pos)[..., 2:].sigmoid()
+        return query_pos, query, torch.cat([xy_hat, z_hat], -1)
+
+    def forward(self, bev: torch.Tensor, heatmap_logits: torch.Tensor | None = None) -> DetectionOutput:
+        check_bev(bev, self.dim, self.geometry)
+        geo = self.geometry
+        query_pos, query, reference = self.initial_queries(bev, heatmap_logits)
         lo = bev.new_tensor([geo.x_range_m[0], geo.y_range_m[0], geo.z_range_m[0]])
         span = bev.new_tensor([geo.x_range_m[1], geo.y_range_m[1], geo.z_range_m[1]]) - lo
         all_cls, all_codes = [], []

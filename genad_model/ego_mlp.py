@@ -167,16 +167,17 @@ def ego_mlp(train: dict[str, SampleGT], gt: dict[str, SampleGT], frame: str = "e
 
 
 def write_ego_mlp(shards_path: Path | str, out_path: Path | str, split: str = "val", frame: str = "ego",
-                  seed: int = 0) -> int:
-    """Fit on the train split of the shards, plan the samples of ``split`` and write them to ``out_path`` at full
-    precision with ``meta.shards`` naming the shards; returns the number of samples written. ShardError when
-    there is no train split."""
+                  seed: int = 0, train_shards_path: Path | str | None = None) -> int:
+    """Fit on the train split of ``train_shards_path`` (default: the same shards), plan the samples of ``split``
+    of ``shards_path`` and write them to ``out_path`` at full precision with ``meta.shards`` naming
+    ``shards_path``; returns the number of samples written. ShardError when there is no train split."""
     from genad_data.shards.reader import ShardError
 
+    train_path = shards_path if train_shards_path is None else train_shards_path
     gt = load_ground_truth(shards_path, split)
-    train = load_ground_truth(shards_path, "train")
+    train = load_ground_truth(train_path, "train")
     if not any(g.ego_future_mask.any() for g in train.values()):
-        raise ShardError(f"{shards_path}: no train split (with a future) to fit the ego-MLP on")
+        raise ShardError(f"{train_path}: no train split (with a future) to fit the ego-MLP on")
     doc = ego_mlp(train, gt, frame, seed)
     write_predictions(out_path, {**doc["meta"], "shards": shards_meta(shards_path)}, doc["results"])
     return len(doc["results"])

@@ -147,7 +147,11 @@ class GenAD(nn.Module):
         same result as one forward over all frames."""
         cfg = self.config
         bev = self.encode_bev(batch, prev_bev)
-        detection = self.agent_decoder(bev)
+        targets = batch.targets
+        heatmap_logits = None
+        if self.bev_heatmap is not None and (targets is not None or cfg.detection.query_init == "heatmap"):
+            heatmap_logits = self.bev_heatmap(bev)
+        detection = self.agent_decoder(bev, heatmap_logits)
         map_out = self.map_decoder(bev)
         agent_xy_m = decode_boxes(detection.box_codes[-1])[..., :2]
         map_points_m = map_out.points[-1]
@@ -155,7 +159,6 @@ class GenAD(nn.Module):
         state = self.scene(detection.tokens, agent_xy_m.detach(), map_out.tokens, map_points_m.detach(),
                            map_logits.detach())
 
-        targets = batch.targets
         losses: dict[str, torch.Tensor] = {}
         future = None
         assignments = None
@@ -164,7 +167,7 @@ class GenAD(nn.Module):
             losses.update(det_losses)
             if self.bev_heatmap is not None:
                 heatmap = heatmap_targets(targets.boxes, targets.labels, cfg.geometry, cfg.detection.num_classes)
-                losses["bev.heatmap"] = cfg.loss.bev_heatmap * heatmap_loss(self.bev_heatmap(bev), heatmap)
+                losses["bev.heatmap"] = cfg.loss.bev_heatmap * heatmap_loss(heatmap_logits, heatmap)
             losses.update(map_loss(map_out, targets, cfg))
             future = future_labels(assignments, targets, detection.tokens.shape[1], cfg)
 

@@ -10,8 +10,10 @@ Output under ``out_dir``::
     can_bus/scene-XXXX_<message>.json   CAN messages (none for the scenes nuScenes has none for)
     splits.json                     {"format": "genad.splits", "train": [scene names], "val": [...]} (or "test")
 
-Scenes are simulated independently from ``(seed, scene index)``, so output is byte-identical for the same
-arguments whatever ``workers`` is.
+Scenes are simulated independently from ``(seed, simulation index)``, so output is byte-identical for the same
+arguments whatever ``workers`` is. The simulation index of the i-th scene (names sorted) is
+``simulation_offset + i``: a world with ``simulation_offset = K`` holds other drives through the same town as
+the first K scenes of a world with offset 0 (a held-out test world for a model trained on that one).
 """
 from __future__ import annotations
 
@@ -110,6 +112,7 @@ class SynthConfig:
     lidar_azimuth_steps: int = 1084
     sweeps: bool = False        # non-keyframe sample_data + ego_pose records (and radar keyframes); see sweeps.py
     sweep_blobs: bool = False   # the files of those records too (sweep LiDAR is ray cast: slow)
+    simulation_offset: int = 0  # scene i is simulated from (seed, simulation_offset + i); see the module docstring
 
     def __post_init__(self) -> None:
         if self.sweep_blobs and not self.sweeps:
@@ -120,6 +123,8 @@ class SynthConfig:
             raise ValueError(f"--location must be one of {', '.join(LOCATIONS)}, got {self.location!r}")
         if self.num_scenes < 1:
             raise ValueError("--scenes must be at least 1")
+        if self.simulation_offset < 0:
+            raise ValueError(f"--simulation-offset must be at least 0, got {self.simulation_offset}")
         if self.keyframes_per_scene < 2:
             raise ValueError("--keyframes-per-scene must be at least 2")
         if self.image_width < 16 or self.image_height < 16:
@@ -247,8 +252,9 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
     world = _WORLD
     cfg, town, rig = world.cfg, world.town, world.rig
     seed = cfg.seed
-    rng = np.random.default_rng([seed, scene_index])
-    lidar_rng = np.random.default_rng([seed, scene_index, 1])
+    simulation = cfg.simulation_offset + scene_index
+    rng = np.random.default_rng([seed, simulation])
+    lidar_rng = np.random.default_rng([seed, simulation, 1])
     recording = Scenario(town, rng, ScenarioConfig(num_keyframes=cfg.keyframes_per_scene)).run()
     start_us = _scene_start_us(cfg, scene_index)
     log_index = scene_index // cfg.scenes_per_log
@@ -493,7 +499,7 @@ def _write_sweep_blobs(world: _World, recording: SceneRecording, scene_index: in
         _, solids = _agents_in_range(agents_at(recording.keyframe_times_s, recording.agents, t_rel), ego_xy, cfg.seed)
         solids += world.buildings_near(ego_xy, BUILDING_RADIUS_M)
         if channel == LIDAR_CHANNEL:
-            rng = np.random.default_rng([cfg.seed, scene_index, 2, rec["timestamp"]])
+            rng = np.random.default_rng([cfg.seed, cfg.simulation_offset + scene_index, 2, rec["timestamp"]])
             points, _ = cast_lidar(ego2global @ world.lidar2ego, solids, rng,
                                    beams=cfg.lidar_beams, azimuth_steps=cfg.lidar_azimuth_steps)
             write_pcd_bin(path, points)

@@ -1,9 +1,10 @@
 """The optional BEV centre-heatmap head and loss (not GenAD; off in every preset)."""
 import math
 
+import pytest
 import torch
 
-from genad_model.bev_heatmap import PRIOR_PROBABILITY, BEVHeatmapHead
+from genad_model.bev_heatmap import PRIOR_PROBABILITY, BEVHeatmapHead, heatmap_peaks
 from genad_model.config import GeometryConfig, apply_overrides, preset
 from genad_model.losses.bev_heatmap import SIGMA_CELLS, heatmap_loss, heatmap_targets
 from genad_model.model import GenAD
@@ -60,3 +61,55 @@ def test_off_by_default_and_a_loss_term_when_on():
     assert "bev.heatmap" in out.losses and torch.isfinite(out.losses["bev.heatmap"])
     out.loss.backward()
     assert model.bev_heatmap.net[0].weight.grad.abs().sum() > 0
+
+
+def test_peaks_are_local_maxima_highest_first():
+    logits = torch.full((1, 2, 6, 3), -5.0)
+    logits[0, 1, 4, 1] = 3.0            # a peak of class 1 ...
+    logits[0, 1, 3, 1] = 2.0            # ... and its neighbour, suppressed by the 3x3 max-pool
+    logits[0, 0, 0, 2] = 1.0            # a weaker peak of class 0 in a corner
+    scores, classes, cells = heatmap_peaks(logits, 3)
+    assert classes[0, :2].tolist() == [1, 0]
+    assert cells[0, :2].tolist() == [4 * 3 + 1, 0 * 3 + 2]            # row-major, rows along x
+    assert torch.allclose(scores[0, :2], torch.tensor([3.0, 1.0]).sigmoid())
+    # the next pick is a cell of the flat background (a plateau is its own maximum), never the suppressed neighbour
+    assert torch.isclose(scores[0, 2], torch.tensor(-5.0).sigmoid())
+    assert (int(classes[0, 2]), int(cells[0, 2])) != (1, 3 * 3 + 1)
+
+
+def test_heatmap_query_init_starts_queries_at_the_peaks():
+    cfg = apply_overrides(preset("tiny"), {"loss.bev_heatmap": "1", "detection.query_init": "heatmap",
+                                           "detection.queries": "2"})
+    torch.manual_seed(0)
+    decoder = GenAD(cfg).agent_decoder
+    h, w, d = cfg.geometry.bev_h, cfg.geometry.bev_w, cfg.dim
+    logits = torch.full((1, cfg.detection.num_classes, h, w), -9.0)
+    logits[0, 3, 10, 20] = 4.0
+    logits[0, 0, 2, 5] = 2.0
+    bev = torch.randn(1, h * w, d)
+    query_pos, query, reference = decoder.initial_queries(bev, logits)
+    # the cell centres in normalised (x̂, ŷ): ((row + 0.5) / bev_h, (column + 0.5) / bev_w)
+    assert torch.allclose(reference[0, :, :2], torch.tensor([[10.5 / h, 20.5 / w], [2.5 / h, 5.5 / w]]))
+    expected = bev[0, [10 * w + 20, 2 * w + 5]] + decoder.class_embedding.weight[[3, 0]]
+    assert torch.allclose(query[0], expected)
+    assert torch.allclose(query_pos[0], decoder.position_mlp(reference[0, :, :2]))
+    out = decoder(bev, logits)
+    assert out.box_codes.shape == (cfg.detection.layers, 1, 2, 10)
+
+
+def test_heatmap_query_init_needs_the_heatmap_and_trains_every_parameter():
+    with pytest.raises(ValueError, match="loss.bev_heatmap > 0"):
+        apply_overrides(preset("tiny"), {"detection.query_init": "heatmap"})
+    cfg = apply_overrides(preset("tiny"), {"loss.bev_heatmap": "1", "detection.query_init": "heatmap"})
+    torch.manual_seed(0)
+    model = GenAD(cfg)
+    assert not hasattr(model.agent_decoder, "query_table")
+    with pytest.raises(ValueError, match="heatmap_logits"):
+        model.agent_decoder(torch.zeros(1, cfg.geometry.bev_h * cfg.geometry.bev_w, cfg.dim))
+    model(synthetic_batch(cfg, batch_size=2, seed=1)).loss.backward()
+    unused = [n for n, p in model.named_parameters() if p.grad is None]
+    assert unused == []
+    model.eval()
+    with torch.no_grad():                          # inference (no targets) runs the heatmap head for the queries
+        out = model(synthetic_batch(cfg, batch_size=1, seed=2, with_targets=False))
+    assert out.detection.box_codes.shape[2] == cfg.detection.queries

@@ -11,8 +11,10 @@ from click.testing import CliRunner
 
 from cli.eval import main as genad_eval
 from genad_eval import baselines
+from genad_data.shards.reader import ShardError
 from genad_eval.ground_truth import load_ground_truth
-from genad_model.ego_mlp import FEATURES, constant_velocity_path, ego_status_features, fit_ego_mlp, normalisation
+from genad_model.ego_mlp import (FEATURES, constant_velocity_path, ego_status_features, fit_ego_mlp, normalisation,
+                                 write_ego_mlp)
 
 T = 0.5 * np.arange(1, 7)          # future times (s)
 T_HIST = -0.5 * np.arange(4, 0, -1)  # history times (s): -2.0 ... -0.5
@@ -144,3 +146,13 @@ def test_cli_writes_the_ego_mlp_on_the_shards(tiny_shards, tmp_path):
     # The evaluator's own writer refuses it and says where it lives.
     with pytest.raises(ValueError, match="genad_model.ego_mlp"):
         baselines.write_baseline("ego-mlp", tiny_shards, tmp_path / "x.json")
+
+
+def test_fits_on_the_train_split_of_other_shards_when_given(tiny_shards, tmp_path):
+    # a held-out world has no train split of its own: the ego-MLP is fitted on the training world's shards
+    same, explicit = tmp_path / "same.json", tmp_path / "explicit.json"
+    write_ego_mlp(tiny_shards, same)
+    write_ego_mlp(tiny_shards, explicit, train_shards_path=tiny_shards)
+    assert json.loads(same.read_text())["results"] == json.loads(explicit.read_text())["results"]
+    with pytest.raises(ShardError, match="elsewhere"):
+        write_ego_mlp(tiny_shards, tmp_path / "x.json", train_shards_path=tmp_path / "elsewhere")

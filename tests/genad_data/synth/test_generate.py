@@ -74,3 +74,25 @@ def test_cli_synth_and_its_errors(tmp_path):
     assert too_many.exit_code == 2 and "v1.0-mini has 10 scene names" in too_many.output
     for group in ([], ["synth"], ["preview"]):
         assert runner.invoke(genad_data, group + ["--help"]).exit_code == 0
+
+
+def test_simulation_offset_shifts_which_drive_each_scene_is(tiny, tmp_path):
+    # scene 0 of a world with offset 1 is the drive of scene 1 of the world without: the same boxes
+    base, _ = tiny
+    shifted = tmp_path / "shifted"
+    synthesize(SynthConfig(out_dir=shifted, version="v1.0-trainval", num_scenes=1, keyframes_per_scene=3,
+                           write_images=False, simulation_offset=1), progress=False)
+
+    def drive(root, scene_index):
+        tables = {t: json.loads((root / "v1.0-trainval" / f"{t}.json").read_text())
+                  for t in ("scene", "sample", "sample_annotation")}
+        scene = sorted(tables["scene"], key=lambda r: r["name"])[scene_index]["token"]
+        samples = sorted((s for s in tables["sample"] if s["scene_token"] == scene), key=lambda s: s["timestamp"])
+        tokens = {s["token"]: k for k, s in enumerate(samples)}
+        return sorted((tokens[a["sample_token"]], a["translation"], a["size"], a["rotation"])
+                      for a in tables["sample_annotation"] if a["sample_token"] in tokens)
+
+    assert drive(shifted, 0) == drive(base, 1)
+    assert drive(shifted, 0) != drive(base, 0)
+    with pytest.raises(ValueError, match="simulation-offset"):
+        SynthConfig(out_dir=tmp_path / "x", simulation_offset=-1)
