@@ -138,7 +138,8 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
     step = 0
     if spec.resume:
         ckpt = load_checkpoint(out / "last.pt")
-        if ckpt["config"] != cfg.to_dict():
+        # through from_dict, so that a field added since the checkpoint was written compares at its default
+        if GenADConfig.from_dict(ckpt["config"]).to_dict() != cfg.to_dict():
             raise TrainingError(f"{out / 'last.pt'}: the checkpoint's model settings differ from the run's")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])

@@ -12,9 +12,9 @@ from click.testing import CliRunner
 
 from cli.model import main as model_cli
 from genad_model.config import preset
-from genad_model.training.checkpoint import load_checkpoint
+from genad_model.training.checkpoint import load_checkpoint, save_checkpoint
 from genad_model.training.config import tiny_train
-from genad_model.training.loop import RunSpec, train
+from genad_model.training.loop import RunSpec, TrainingError, train
 
 STEPS = 4
 
@@ -197,3 +197,18 @@ def test_train_csv_resumes_at_the_checkpoint_and_drops_a_torn_row(tmp_path):
     rows = list(csv.reader(path.open()))
     assert rows[0][:2] == ["step", "loss"]
     assert [r[:2] for r in rows[1:]] == [["1", "1"], ["2", "0.5"], ["3", "0.5"]]
+
+
+def test_resume_accepts_a_checkpoint_written_before_a_config_field_existed(tiny_shards, tmp_path, uninterrupted):
+    # a field added later (here detection.query_init) compares at its default; a real difference still refuses
+    full_dir, _ = uninterrupted
+    (tmp_path / "run").mkdir()
+    ckpt = load_checkpoint(full_dir / "last.pt")
+    del ckpt["config"]["detection"]["query_init"]
+    save_checkpoint(tmp_path / "run" / "last.pt", ckpt)
+    spec = dataclasses.replace(_spec(tiny_shards, tmp_path / "run"), resume=True)
+    assert train(spec).step == STEPS
+    ckpt["config"]["loss"]["kl"] = 2.0
+    save_checkpoint(tmp_path / "run" / "last.pt", ckpt)
+    with pytest.raises(TrainingError, match="model settings differ"):
+        train(spec)
