@@ -8,7 +8,7 @@ Builds (once; reused when present) a v1.0-trainval-style synthetic world with at
 scenes, converts it, trains GenAD-tiny and the ablations w/o E→A, w/o TPM, w/o LFTG for ``--steps`` each (same
 seed, same batches), predicts the val split with the prior mean, and scores everything with the genad and vad
 protocols next to constant velocity and the ego-MLP. With ``--holdout-scenes N`` (default 40) it also scores every
-final checkpoint and the baselines on a held-out world: N other drives through the same town (``genad-data synth
+scored checkpoint and the baselines on a held-out world: N other drives through the same town (``genad-data synth
 --simulation-offset``, all in one val split), where more of the situations occur that only ten val scenes may
 miss (a queue behind a car stopped at a stop line, where constant velocity collides). Writes ``OUT/learning.md``
 (the tables, settings and times) and ``OUT/learning.json``.
@@ -96,7 +96,7 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--holdout-scenes", type=int, default=40,
-                        help="scenes of the held-out world every final checkpoint is also scored on (0: none)")
+                        help="scenes of the held-out world every checkpoint is also scored on (0: none)")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="a model or train.* setting for every run (repeatable), e.g. geometry.image_hw=192,320")
     args = parser.parse_args()
@@ -137,7 +137,7 @@ def main() -> None:
             predict_to_file(model, shards, path, PredictSettings(split="val"),
                             prediction_meta(model.config, shards, int(ckpt["step"]), str(ckpt_path), "mean"))
             reports[label] = score_file(path, shards, "val", protocols)
-            if holdout is not None and step == stop:
+            if holdout is not None:
                 path = args.out / f"holdout-{name}-{step}.json"
                 predict_to_file(model, holdout, path, PredictSettings(split="val"),
                                 prediction_meta(model.config, holdout, int(ckpt["step"]), str(ckpt_path), "mean"))
