@@ -377,6 +377,17 @@ def _describe(kind: object) -> str:
     return getattr(kind, "__name__", repr(kind))
 
 
+def not_genad_settings(config: GenADConfig) -> tuple[str, ...]:
+    """The settings of ``config`` that make it something other than GenAD (the optional detection aids), as
+    ``section.field=value``; empty for every preset."""
+    departures = []
+    if config.loss.bev_heatmap > 0:
+        departures.append(f"loss.bev_heatmap={config.loss.bev_heatmap:g}")
+    if config.detection.query_init != "learned":
+        departures.append(f"detection.query_init={config.detection.query_init}")
+    return tuple(departures)
+
+
 def preset(name: str) -> GenADConfig:
     """The preset called ``name`` (``paper``, ``official`` or ``tiny``)."""
     try:

@@ -34,7 +34,7 @@ from genad_data.atomic_io import write_bytes, write_json
 from genad_data.shards.reader import Shards
 from genad_data.shards.schema import SCHEMA_VERSION
 from genad_eval.prediction_writer import shards_meta
-from genad_model.config import GenADConfig
+from genad_model.config import GenADConfig, not_genad_settings
 from genad_model.model import GenAD, count_parameters
 from genad_model.training import distributed
 from genad_model.training.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -294,8 +294,9 @@ def headline_metrics(report: dict, protocol: str = "genad") -> dict:
 
 def prediction_meta(cfg: GenADConfig, shards_path: Path, step: int | None, checkpoint: str | None,
                     latent: str, samples: int = 1, seed: int = 0) -> dict:
-    """The meta block of a GenAD predictions file."""
+    """The meta block of a GenAD predictions file; ``not_genad`` lists the settings that depart from GenAD."""
     return {"method": f"GenAD-{cfg.name}", "frame": "ego", "preset": cfg.name,
+            "not_genad": list(not_genad_settings(cfg)),
             "uses_ego_status": bool(cfg.bev.use_ego_status), "uses_gt_command": True,
             "latent": latent if latent == "mean" else f"samples:{samples}:seed{seed}", "history": "recurrent",
             "checkpoint": checkpoint, "step": step,

@@ -7,6 +7,8 @@ import pytest
 from genad_model.config import (
     GenADConfig,
     TrajectoryConfig,
+    apply_overrides,
+    not_genad_settings,
     official,
     paper,
     preset,
@@ -120,3 +122,9 @@ def test_paper_with_ego_status_builds_the_ego_mlp():
     config = apply_overrides(paper(), {"bev.use_ego_status": "true"})
     assert config.bev.use_ego_status and config.name == "paper"
     assert GenAD(config).bev_encoder.ego_mlp is not None
+
+
+def test_the_detection_aids_are_named_as_not_genad():
+    assert [not_genad_settings(preset(n)) for n in ("paper", "official", "tiny")] == [(), (), ()]
+    aided = apply_overrides(tiny(), {"loss.bev_heatmap": "3", "detection.query_init": "heatmap"})
+    assert not_genad_settings(aided) == ("loss.bev_heatmap=3", "detection.query_init=heatmap")

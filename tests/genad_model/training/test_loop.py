@@ -92,7 +92,7 @@ def test_predict_writes_what_the_evaluator_scores_without_gt(tiny_shards, uninte
     doc = json.loads(path.read_text())
     meta = doc["meta"]
     assert meta["method"] == "GenAD-tiny" and meta["step"] == STEPS and meta["uses_ego_status"] is False
-    assert meta["uses_gt_command"] is True and meta["latent"] == "mean"
+    assert meta["uses_gt_command"] is True and meta["latent"] == "mean" and meta["not_genad"] == []
     assert meta["shards"]["manifest_sha256"] == Shards.open(tiny_shards).manifest_sha256()
     val_tokens = Shards.open(tiny_shards).read(columns=["sample_token"], split="val").column("sample_token")
     assert set(doc["results"]) == set(val_tokens.to_pylist())
