@@ -32,53 +32,54 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def build_world(out: Path, train_scenes: int, val_scenes: int, keyframes: int, image_size: str, workers: int) -> Path:
-    from genad_data.convert.pipeline import ConvertConfig, convert
-    from genad_data.synth.generate import SynthConfig, scene_names, synthesize
-
-    shards = out / "shards"
-    if (shards / "manifest.json").exists():
-        return shards
-    n = train_scenes + val_scenes
-    while True:                      # the fewest trainval scenes with enough of each split
-        split = scene_names("v1.0-trainval", n)
-        if len(split["train"]) >= train_scenes and len(split["val"]) >= val_scenes:
-            break
-        n += 1
-    w, h = (int(v) for v in image_size.split("x"))
-    t0 = time.perf_counter()
-    summary = synthesize(SynthConfig(out_dir=out / "nuscenes", version="v1.0-trainval", num_scenes=n,
-                                     keyframes_per_scene=keyframes, image_width=w, image_height=h, workers=workers))
-    print(f"world: {n} scenes ({len(split['train'])} train, {len(split['val'])} val), "
-          f"{summary.counts['sample']} keyframes in {time.perf_counter() - t0:.0f} s")
-    convert(ConvertConfig(dataroot=out / "nuscenes", out_dir=shards, version="v1.0-trainval", workers=workers),
-            progress=False)
-    return shards
-
-
-def build_holdout(out: Path, offset: int, scenes: int, keyframes: int, image_size: str, workers: int) -> Path:
-    """``out/holdout/shards``: ``scenes`` drives through the training world's town that it does not hold (simulation
-    offset = the training world's scene count), every scene in the val split."""
+def synth_and_convert(root: Path, scenes: int, keyframes: int, image_size: str, workers: int,
+                      simulation_offset: int = 0, all_val: bool = False) -> Path:
+    """A v1.0-trainval synthetic world in ``root/nuscenes`` converted to ``root/shards`` (reused when present); with
+    ``all_val`` every scene goes to the val split. Returns the shards folder."""
     from genad_data.convert.pipeline import ConvertConfig, convert
     from genad_data.nuscenes.splits import splits_document
     from genad_data.synth.generate import SynthConfig, scene_names, synthesize
 
-    root = out / "holdout"
     shards = root / "shards"
     if (shards / "manifest.json").exists():
         return shards
     w, h = (int(v) for v in image_size.split("x"))
     t0 = time.perf_counter()
-    synthesize(SynthConfig(out_dir=root / "nuscenes", version="v1.0-trainval", num_scenes=scenes,
-                           keyframes_per_scene=keyframes, image_width=w, image_height=h, workers=workers,
-                           simulation_offset=offset))
-    names = sorted(n for ns in scene_names("v1.0-trainval", scenes).values() for n in ns)
-    splits = root / "splits-all-val.json"
-    splits.write_text(json.dumps(splits_document({"val": names}), indent=1))
+    summary = synthesize(SynthConfig(out_dir=root / "nuscenes", version="v1.0-trainval", num_scenes=scenes,
+                                     keyframes_per_scene=keyframes, image_width=w, image_height=h, workers=workers,
+                                     simulation_offset=simulation_offset))
+    splits_file = None
+    if all_val:
+        splits_file = root / "splits-all-val.json"
+        names = sorted(n for ns in scene_names("v1.0-trainval", scenes).values() for n in ns)
+        splits_file.write_text(json.dumps(splits_document({"val": names}), indent=1))
     convert(ConvertConfig(dataroot=root / "nuscenes", out_dir=shards, version="v1.0-trainval", workers=workers,
-                          splits_file=splits), progress=False)
-    print(f"held-out world: {scenes} scenes (drives {offset}…{offset + scenes - 1}) in {time.perf_counter() - t0:.0f} s")
+                          splits_file=splits_file), progress=False)
+    print(f"{root}: {scenes} scenes (drives {simulation_offset}…{simulation_offset + scenes - 1}), "
+          f"{summary.counts['sample']} keyframes in {time.perf_counter() - t0:.0f} s")
     return shards
+
+
+def build_world(out: Path, train_scenes: int, val_scenes: int, keyframes: int, image_size: str, workers: int) -> Path:
+    """``out/shards``: the fewest v1.0-trainval scenes with at least ``train_scenes`` train and ``val_scenes`` val."""
+    from genad_data.synth.generate import scene_names
+
+    n = train_scenes + val_scenes
+    while True:
+        split = scene_names("v1.0-trainval", n)
+        if len(split["train"]) >= train_scenes and len(split["val"]) >= val_scenes:
+            break
+        n += 1
+    return synth_and_convert(out, n, keyframes, image_size, workers)
+
+
+def build_holdout(out: Path, shards: Path, scenes: int, keyframes: int, image_size: str, workers: int) -> Path:
+    """``out/holdout/shards``: ``scenes`` drives through the town of the world ``shards`` was converted from that it
+    does not hold (simulation offset = its scene count), every scene in the val split."""
+    from genad_data.shards.reader import Shards
+
+    offset = Shards.open(shards).manifest["source"]["tables"]["scene"]
+    return synth_and_convert(out / "holdout", scenes, keyframes, image_size, workers, offset, all_val=True)
 
 
 def main() -> None:
@@ -112,8 +113,7 @@ def main() -> None:
     shards = build_world(args.out, args.train_scenes, args.val_scenes, args.keyframes, args.image_size, 2)
     holdout = None
     if args.holdout_scenes > 0:
-        world_scenes = json.loads((shards / "manifest.json").read_text())["source"]["tables"]["scene"]
-        holdout = build_holdout(args.out, world_scenes, args.holdout_scenes, args.keyframes, args.image_size, 2)
+        holdout = build_holdout(args.out, shards, args.holdout_scenes, args.keyframes, args.image_size, 2)
     protocols = ["genad", "vad"]
     reports, held_out, timing = {}, {}, {}
     for name in args.variants:

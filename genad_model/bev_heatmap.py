@@ -43,7 +43,7 @@ def heatmap_peaks(logits: torch.Tensor, count: int) -> tuple[torch.Tensor, torch
     cells (B, count) row-major indices row·W + column into the BEV grid, rows along x)."""
     b, k, h, w = logits.shape
     with torch.no_grad():
-        heat = logits.detach().sigmoid()
+        heat = logits.sigmoid()
         peak = heat == torch.nn.functional.max_pool2d(heat, 3, stride=1, padding=1)
         scores, flat = (heat * peak).flatten(1).topk(count, dim=1)
     return scores, torch.div(flat, h * w, rounding_mode="floor"), flat % (h * w)

@@ -190,13 +190,14 @@ class GenADConfig:
                              f"the instance state size 2 × dim = {2 * self.dim}")
         if self.dim % self.bev.heads or self.dim % self.detection.heads or self.dim % self.interaction.heads:
             raise ValueError(f"dim {self.dim} must be divisible by every attention head count")
-        if self.detection.query_init == "heatmap" and self.loss.bev_heatmap <= 0:
-            raise ValueError("detection.query_init = 'heatmap' starts the agent queries at the BEV heatmap's peaks, "
-                             "which needs the heatmap head: set loss.bev_heatmap > 0 (e.g. 1.0)")
-        if self.detection.query_init == "heatmap" and \
-                self.detection.queries > self.detection.num_classes * self.geometry.bev_h * self.geometry.bev_w:
-            raise ValueError(f"detection.queries ({self.detection.queries}) exceeds the BEV heatmap's "
-                             f"classes × cells ({self.detection.num_classes * self.geometry.bev_h * self.geometry.bev_w})")
+        if self.detection.query_init == "heatmap":
+            if self.loss.bev_heatmap <= 0:
+                raise ValueError("detection.query_init = 'heatmap' starts the agent queries at the BEV heatmap's "
+                                 "peaks, which needs the heatmap head: set loss.bev_heatmap > 0 (e.g. 1.0)")
+            peaks = self.detection.num_classes * self.geometry.bev_h * self.geometry.bev_w
+            if self.detection.queries > peaks:
+                raise ValueError(f"detection.queries ({self.detection.queries}) exceeds the BEV heatmap's "
+                                 f"classes × cells ({peaks})")
 
     def replace(self, **changes) -> GenADConfig:
         """A copy with top-level fields replaced; nested ones via e.g. ``trajectory=dataclasses.replace(...)``."""

@@ -149,7 +149,7 @@ class GenAD(nn.Module):
         bev = self.encode_bev(batch, prev_bev)
         targets = batch.targets
         heatmap_logits = None
-        if self.bev_heatmap is not None and (targets is not None or cfg.detection.query_init == "heatmap"):
+        if self.bev_heatmap is not None and (targets is not None or self.agent_decoder.from_heatmap):
             heatmap_logits = self.bev_heatmap(bev)
         detection = self.agent_decoder(bev, heatmap_logits)
         map_out = self.map_decoder(bev)

@@ -200,6 +200,11 @@ def _log_start_us(cfg: SynthConfig, log_index: int) -> int:
     return BASE_TIME_US + log_index * 86_400_000_000 + cfg.seed * 7_919_000_000
 
 
+def _simulation_index(cfg: SynthConfig, scene_index: int) -> int:
+    """The drive that the ``scene_index``-th scene (names sorted) is: what its random streams are keyed by."""
+    return cfg.simulation_offset + scene_index
+
+
 def _scene_start_us(cfg: SynthConfig, scene_index: int) -> int:
     log_index, k = divmod(scene_index, cfg.scenes_per_log)
     return _log_start_us(cfg, log_index) + int(k * SCENE_SPACING_S * 1e6)
@@ -252,7 +257,7 @@ def _synthesize_scene(job: tuple[int, str]) -> dict:
     world = _WORLD
     cfg, town, rig = world.cfg, world.town, world.rig
     seed = cfg.seed
-    simulation = cfg.simulation_offset + scene_index
+    simulation = _simulation_index(cfg, scene_index)
     rng = np.random.default_rng([seed, simulation])
     lidar_rng = np.random.default_rng([seed, simulation, 1])
     recording = Scenario(town, rng, ScenarioConfig(num_keyframes=cfg.keyframes_per_scene)).run()
@@ -499,7 +504,7 @@ def _write_sweep_blobs(world: _World, recording: SceneRecording, scene_index: in
         _, solids = _agents_in_range(agents_at(recording.keyframe_times_s, recording.agents, t_rel), ego_xy, cfg.seed)
         solids += world.buildings_near(ego_xy, BUILDING_RADIUS_M)
         if channel == LIDAR_CHANNEL:
-            rng = np.random.default_rng([cfg.seed, cfg.simulation_offset + scene_index, 2, rec["timestamp"]])
+            rng = np.random.default_rng([cfg.seed, _simulation_index(cfg, scene_index), 2, rec["timestamp"]])
             points, _ = cast_lidar(ego2global @ world.lidar2ego, solids, rng,
                                    beams=cfg.lidar_beams, azimuth_steps=cfg.lidar_azimuth_steps)
             write_pcd_bin(path, points)
