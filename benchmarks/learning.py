@@ -10,8 +10,9 @@ seed, same batches), predicts the val split with the prior mean, and scores ever
 protocols next to constant velocity and the ego-MLP. With ``--holdout-scenes N`` (default 40) it also scores every
 scored checkpoint and the baselines on a held-out world: N other drives through the same town (``genad-data synth
 --simulation-offset``, all in one val split), where more of the situations occur that only ten val scenes may
-miss (a queue behind a car stopped at a stop line, where constant velocity collides). Writes ``OUT/learning.md``
-(the tables, settings and times) and ``OUT/learning.json``.
+miss (a queue behind a car stopped at a stop line, where constant velocity collides). ``--every-checkpoint``
+scores GenAD at every checkpoint (every ``--ablation-steps`` steps), not only there and at the end. Writes
+``OUT/learning.md`` (the tables, settings and times) and ``OUT/learning.json``.
 """
 from __future__ import annotations
 
@@ -96,6 +97,9 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1, help="data-loader processes")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--every-checkpoint", action="store_true",
+                        help="score GenAD at every checkpoint (every --ablation-steps steps), not only there and at "
+                             "the end: the learning curve")
     parser.add_argument("--holdout-scenes", type=int, default=40,
                         help="scenes of the held-out world every checkpoint is also scored on (0: none)")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="SECTION.FIELD=VALUE",
@@ -107,6 +111,7 @@ def main() -> None:
     from genad_eval.report import comparison_table
     from genad_eval.score import score_file
     from genad_model.ego_mlp import write_ego_mlp
+    from genad_model.training.checkpoint import load_checkpoint
     from genad_model.training.loop import RunSpec, prediction_meta, train
     from genad_model.training.predict import PredictSettings, load_model, predict_to_file
 
@@ -123,13 +128,19 @@ def main() -> None:
                                              {"steps": args.steps, "batch_size": args.batch_size,
                                               "workers": args.workers, "seed": args.seed,
                                               "ckpt_every": args.ablation_steps}, None)
+        resume = (run / "last.pt").exists()
+        start = int(load_checkpoint(run / "last.pt")["step"]) if resume else 0
         t0, c0 = time.perf_counter(), cpu_seconds()
-        train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg, resume=(run / "last.pt").exists(),
+        train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg, resume=resume,
                       stop_after=stop))
-        seconds = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0, "steps": stop}
+        # the times of this invocation: steps trained by an earlier one (a resumed run) are not in them
+        seconds = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0, "steps": stop,
+                   "trained_here": max(stop - start, 0)}
         checkpoints = [(stop, run / "last.pt")]
-        if name == "genad" and args.ablation_steps < stop:
-            checkpoints.insert(0, (args.ablation_steps, run / "checkpoints" / f"step-{args.ablation_steps}.pt"))
+        if name == "genad":
+            earlier = range(args.ablation_steps, stop, args.ablation_steps) if args.every_checkpoint else (
+                [args.ablation_steps] if args.ablation_steps < stop else [])
+            checkpoints[:0] = [(step, run / "checkpoints" / f"step-{step}.pt") for step in earlier]
         for step, ckpt_path in checkpoints:
             label = f"{NAMES[name]} @ {step} steps"
             model, ckpt = load_model(ckpt_path)
@@ -143,7 +154,8 @@ def main() -> None:
                                 prediction_meta(model.config, holdout, int(ckpt["step"]), str(ckpt_path), "mean"))
                 held_out[label] = score_file(path, holdout, "val", protocols)
         timing[NAMES[name]] = seconds
-        print(f"{NAMES[name]}: {seconds['wall_s']:.0f} s wall, {seconds['cpu_s']:.0f} CPU-s")
+        print(f"{NAMES[name]}: {seconds['trained_here']} steps trained here, {seconds['wall_s']:.0f} s wall, "
+              f"{seconds['cpu_s']:.0f} CPU-s")
     for label, name in (("constant velocity", "constant-velocity"), ("ego-MLP", "ego-mlp")):
         for target, prefix, into in ((shards, "predictions", reports), (holdout, "holdout", held_out)):
             if target is None:
@@ -159,8 +171,10 @@ def main() -> None:
                 f"global batch {args.batch_size}, seed {args.seed}, world "
                 f"{args.train_scenes}+ train / {args.val_scenes}+ val scenes × {args.keyframes} keyframes at "
                 f"{args.image_size}" + (f", settings {' '.join(args.settings)}" if args.settings else ""))
-    lines = ["# Learning benchmark", "", settings, "", table, "", "| run | steps | wall s | CPU s |", "|---|---|---|---|"]
-    lines += [f"| {k} | {v['steps']} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |" for k, v in timing.items()]
+    lines = ["# Learning benchmark", "", settings, "", table, "",
+             "| run | steps | trained by this run | wall s | CPU s |", "|---|---|---|---|---|"]
+    lines += [f"| {k} | {v['steps']} | {v['trained_here']} | {v['wall_s']:.0f} | {v['cpu_s']:.0f} |"
+              for k, v in timing.items()]
     if held_out:
         lines += ["", f"## Held-out world: {args.holdout_scenes} other drives through the same town (val split of "
                   "`holdout/shards`)", "", comparison_table(held_out, protocols)]
