@@ -111,7 +111,6 @@ def main() -> None:
     from genad_eval.report import comparison_table
     from genad_eval.score import score_file
     from genad_model.ego_mlp import write_ego_mlp
-    from genad_model.training.checkpoint import load_checkpoint
     from genad_model.training.loop import RunSpec, prediction_meta, train
     from genad_model.training.predict import PredictSettings, load_model, predict_to_file
 
@@ -128,19 +127,17 @@ def main() -> None:
                                              {"steps": args.steps, "batch_size": args.batch_size,
                                               "workers": args.workers, "seed": args.seed,
                                               "ckpt_every": args.ablation_steps}, None)
-        resume = (run / "last.pt").exists()
-        start = int(load_checkpoint(run / "last.pt")["step"]) if resume else 0
         t0, c0 = time.perf_counter(), cpu_seconds()
-        train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg, resume=resume,
-                      stop_after=stop))
+        result = train(RunSpec(shards=shards, out=run, model=model_cfg, train=train_cfg,
+                               resume=(run / "last.pt").exists(), stop_after=stop))
         # the times of this invocation: steps trained by an earlier one (a resumed run) are not in them
         seconds = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0, "steps": stop,
-                   "trained_here": max(stop - start, 0)}
+                   "trained_here": result.step - result.start_step}
         checkpoints = [(stop, run / "last.pt")]
         if name == "genad":
-            earlier = range(args.ablation_steps, stop, args.ablation_steps) if args.every_checkpoint else (
-                [args.ablation_steps] if args.ablation_steps < stop else [])
-            checkpoints[:0] = [(step, run / "checkpoints" / f"step-{step}.pt") for step in earlier]
+            earlier = range(args.ablation_steps, stop, args.ablation_steps)
+            checkpoints[:0] = [(step, run / "checkpoints" / f"step-{step}.pt")
+                               for step in (earlier if args.every_checkpoint else earlier[:1])]
         for step, ckpt_path in checkpoints:
             label = f"{NAMES[name]} @ {step} steps"
             model, ckpt = load_model(ckpt_path)

@@ -71,6 +71,7 @@ class RunSpec:
 class RunResult:
     step: int
     total_steps: int
+    start_step: int = 0          # where this call began: 0, or the resumed checkpoint's step
     last_losses: dict = field(default_factory=dict)
     validations: list = field(default_factory=list)
     stopped_early: bool = False
@@ -156,7 +157,7 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
             "world_size": procs.world_size, "parameters": count_parameters(model),
             "created": datetime.datetime.now().isoformat(timespec="seconds")}, compact=False)
     if step >= total_steps:
-        return RunResult(step=step, total_steps=total_steps)
+        return RunResult(step=step, total_steps=total_steps, start_step=step)
 
     net: torch.nn.Module = model
     if procs.distributed:
@@ -174,7 +175,7 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
     gridmask = GridMask(p=tcfg.gridmask_p) if tcfg.gridmask_p > 0 else None
     params = [p for p in model.parameters() if p.requires_grad]
     log = _CsvLog(out / "train.csv", step) if procs.is_main else None
-    result = RunResult(step=step, total_steps=total_steps)
+    result = RunResult(step=step, total_steps=total_steps, start_step=step)
     signalled = _StopSignal()
 
     from tqdm import tqdm

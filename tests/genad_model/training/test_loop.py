@@ -34,13 +34,13 @@ def uninterrupted(tiny_shards, tmp_path_factory):
 
 def test_a_run_stopped_and_resumed_equals_an_uninterrupted_run_bit_for_bit(tiny_shards, tmp_path, uninterrupted):
     full_dir, full = uninterrupted
-    assert full.step == STEPS and not full.stopped_early
+    assert full.step == STEPS and full.start_step == 0 and not full.stopped_early
     half = train(dataclasses.replace(_spec(tiny_shards, tmp_path), stop_after=STEPS // 2))
     assert not (tmp_path / "val").exists()
     assert half.step == STEPS // 2 and half.stopped_early
     resumed = train(dataclasses.replace(_spec(tiny_shards, tmp_path), resume=True))
     # (the full run validated at its last step; the resumed one did not: training is unaffected)
-    assert resumed.step == STEPS
+    assert resumed.step == STEPS and resumed.start_step == STEPS // 2
     a = load_checkpoint(full_dir / "last.pt")["model"]
     b = load_checkpoint(tmp_path / "last.pt")["model"]
     assert a.keys() == b.keys()
