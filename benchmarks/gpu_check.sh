@@ -11,8 +11,8 @@
 # torch, numpy, pyarrow, opencv, scipy, click and tqdm but not these installs them from there, without network)
 # and .gpu/shards (a 6-scene synthetic world, converted). `run` writes its numbers under $OUT (default .gpu/out):
 # benchmark-*.json, score-*.json and the log. Settings: PYTHON (python3), DEVICE (cuda; `cpu` tries the script
-# on a machine without a GPU, with amp off), PRESET (official: the benchmarked preset), WORKERS (8), STEPS (20
-# timed benchmark steps).
+# on a machine without a GPU, with amp off), PRESET (official: the benchmarked preset), BATCH (1: the official
+# config's batch per GPU), WORKERS (8), STEPS (20 timed benchmark steps).
 set -euo pipefail
 
 here=$(cd "$(dirname "$0")/.." && pwd)
@@ -47,7 +47,7 @@ PY
 
 run() {
     local out=${OUT:-$GPU_DIR/out} device=${DEVICE:-cuda} workers=${WORKERS:-8} steps=${STEPS:-20}
-    local preset=${PRESET:-official} amp=bf16 scratch
+    local preset=${PRESET:-official} batch=${BATCH:-1} amp=bf16 scratch
     [ "$device" = cuda ] || amp=off
     [ -f "$GPU_DIR/shards/manifest.json" ] || { echo "gpu_check.sh run: no $GPU_DIR/shards; run 'prepare' first" >&2; exit 2; }
     mkdir -p "$out"
@@ -64,10 +64,10 @@ run() {
     local model=("$PYTHON" -m cli.model)
 
     echo "== 1. $preset preset: training, recurrent inference, FLOP/s against the bf16 matmul peak"
-    "${model[@]}" benchmark --preset "$preset" --device "$device" --amp "$amp" --steps "$steps" \
+    "${model[@]}" benchmark --preset "$preset" --device "$device" --amp "$amp" --steps "$steps" --batch-size "$batch" \
         --json "$out/benchmark-$preset.json"
     echo "== 2. the same with the data loader on real shards ($workers workers)"
-    "${model[@]}" benchmark --preset "$preset" --device "$device" --amp "$amp" --steps "$steps" \
+    "${model[@]}" benchmark --preset "$preset" --device "$device" --amp "$amp" --steps "$steps" --batch-size "$batch" \
         --shards "$GPU_DIR/shards" --workers "$workers" --json "$out/benchmark-$preset-shards.json"
     echo "== 3. tiny: train 60 steps on the shards, predict the val split, score it"
     "${model[@]}" train "$GPU_DIR/shards" --out "$scratch/run" --device "$device" --amp "$amp" --steps 60 \
