@@ -63,19 +63,16 @@ run() {
     "$PYTHON" -c "import torch, sys; print('python', sys.version.split()[0], 'torch', torch.__version__)"
     local model=("$PYTHON" -m cli.model)
 
-    echo "== 1. $preset preset: training, recurrent inference, FLOP/s against the bf16 matmul peak"
+    echo "== 1. $preset: training, recurrent inference, FLOP/s against the bf16 peak, loader alone ($workers workers)"
     "${model[@]}" benchmark --preset "$preset" --device "$device" --amp "$amp" --steps "$steps" --batch-size "$batch" \
-        --json "$out/benchmark-$preset.json"
-    echo "== 2. the same with the data loader on real shards ($workers workers)"
-    "${model[@]}" benchmark --preset "$preset" --device "$device" --amp "$amp" --steps "$steps" --batch-size "$batch" \
-        --shards "$GPU_DIR/shards" --workers "$workers" --json "$out/benchmark-$preset-shards.json"
-    echo "== 3. tiny: train 60 steps on the shards, predict the val split, score it"
+        --shards "$GPU_DIR/shards" --workers "$workers" --json "$out/benchmark-$preset.json"
+    echo "== 2. tiny: train 60 steps on the shards, predict the val split, score it"
     "${model[@]}" train "$GPU_DIR/shards" --out "$scratch/run" --device "$device" --amp "$amp" --steps 60 \
-        --workers "$workers" --ckpt-every 30 --no-progress
+        --workers "$workers" --no-progress
     "${model[@]}" predict "$scratch/run/last.pt" "$GPU_DIR/shards" --out "$scratch/predictions.json" \
         --device "$device" --no-progress
     "$PYTHON" -m cli.eval score "$scratch/predictions.json" --json "$out/score-tiny.json"
-    echo "== 4. tiny through torchrun (one process: nccl on cuda, gloo on cpu), 20 steps"
+    echo "== 3. tiny through torchrun (one process: nccl on cuda, gloo on cpu), 20 steps"
     "$PYTHON" -m torch.distributed.run --standalone --nproc_per_node 1 -m cli.model train "$GPU_DIR/shards" \
         --out "$scratch/run-ddp" --device "$device" --amp "$amp" --steps 20 --workers "$workers" --no-progress
     rm -rf "$scratch"
