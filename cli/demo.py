@@ -10,13 +10,13 @@ import click
 
 @click.command()
 @click.option("--out", "out_dir", default="demo_out", show_default=True, type=click.Path(file_okay=False, path_type=Path))
-@click.option("--scenes", default=8, show_default=True, help="v1.0-mini scenes (the last ones are val)")
-@click.option("--keyframes-per-scene", default=20, show_default=True)
+@click.option("--scenes", default=8, type=click.IntRange(min=2), show_default=True, help="v1.0-mini scenes (the last ones are val)")
+@click.option("--keyframes-per-scene", default=20, type=click.IntRange(min=2), show_default=True)
 @click.option("--image-size", default="320x180", show_default=True, help="synthetic camera images, WxH")
-@click.option("--train-steps", default=150, show_default=True, help="GenAD-tiny optimiser steps (batch 4)")
-@click.option("--workers", default=1, show_default=True, help="data-loader processes")
+@click.option("--train-steps", default=150, type=click.IntRange(min=1), show_default=True, help="GenAD-tiny optimiser steps (batch 4)")
+@click.option("--workers", default=1, type=click.IntRange(min=0), show_default=True, help="data-loader processes")
 @click.option("--seed", default=0, show_default=True)
-@click.option("--pictures", default=3, show_default=True, help="val keyframes drawn with their predictions")
+@click.option("--pictures", default=3, type=click.IntRange(min=0), show_default=True, help="val keyframes drawn with their predictions")
 def main(out_dir: Path, scenes: int, keyframes_per_scene: int, image_size: str, train_steps: int, workers: int,
          seed: int, pictures: int) -> None:
     """Synthesise, convert, train, predict, score and draw; prints where everything is."""
@@ -52,24 +52,30 @@ def main(out_dir: Path, scenes: int, keyframes_per_scene: int, image_size: str, 
     # ------------------------------------------------------------------ train, predict
     from genad_model.config import preset
     from genad_model.training.config import tiny_train
-    from genad_model.training.loop import RunSpec, prediction_meta, train
-    from genad_model.training.predict import PredictSettings, load_model, predict_to_file
+    from genad_model.training.loop import RunSpec, TrainingError, prediction_meta, train
+    from genad_model.training.predict import PredictionFailed, PredictSettings, load_model, predict_to_file
 
     run = out_dir / "run"
     click.echo(f"[3/5] training GenAD-tiny for {train_steps} steps into {run} ...")
     t_train = time.perf_counter()
     spec = RunSpec(shards=shards_dir, out=run, model=preset("tiny"),
                    train=tiny_train().replace(steps=train_steps, workers=workers, seed=seed,
-                                              ckpt_every=max(train_steps, 1)),
+                                              ckpt_every=train_steps),
                    resume=(run / "last.pt").exists())
-    train(spec)
+    try:
+        train(spec)
+    except TrainingError as exc:
+        raise click.ClickException(str(exc)) from None
     train_seconds = time.perf_counter() - t_train
     click.echo("[4/5] predicting the val split ...")
     model, ckpt = load_model(run / "last.pt")
     genad_predictions = out_dir / "predictions_genad_tiny.json"
-    predict_to_file(model, shards_dir, genad_predictions, PredictSettings(split="val"),
-                    prediction_meta(model.config, shards_dir, step=int(ckpt["step"]), checkpoint=str(run / "last.pt"),
-                                    latent="mean"), progress=False)
+    try:
+        predict_to_file(model, shards_dir, genad_predictions, PredictSettings(split="val"),
+                        prediction_meta(model.config, shards_dir, step=int(ckpt["step"]),
+                                        checkpoint=str(run / "last.pt"), latent="mean"), progress=False)
+    except PredictionFailed as exc:
+        raise click.ClickException(f"{exc} (the demo needs val scenes: pass more --scenes)") from None
 
     # ------------------------------------------------------------------ score beside the baselines
     click.echo("[5/5] scoring with every protocol ...")

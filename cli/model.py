@@ -42,22 +42,22 @@ _RUN_CONTROL = ("steps", "epochs", "workers", "threads", "device", "ckpt_every",
               help="any model setting (e.g. bev.use_ego_status=true) or train.FIELD; repeatable")
 @click.option("--ablation", type=click.Choice(sorted(ABLATIONS)), multiple=True,
               help="the paper's ablations: w/o ego-agent interaction, trajectory prior, latent generation")
-@click.option("--steps", type=int, default=None, help="optimiser steps (overrides --epochs)")
-@click.option("--epochs", type=int, default=None, help="epochs [preset: 60]")
-@click.option("--batch-size", type=int, default=None, help="GLOBAL batch, split over processes [preset]")
-@click.option("--lr", type=float, default=None, help="base learning rate [preset]")
-@click.option("--workers", type=int, default=None, help="data-loader processes per training process [2]")
-@click.option("--threads", type=int, default=None, help="torch intra-op threads per process [1]")
-@click.option("--seed", type=int, default=None, help="[0]")
+@click.option("--steps", type=click.IntRange(min=1), default=None, help="optimiser steps (overrides --epochs)")
+@click.option("--epochs", type=click.IntRange(min=1), default=None, help="epochs [preset: 60]")
+@click.option("--batch-size", type=click.IntRange(min=1), default=None, help="GLOBAL batch, split over processes [preset]")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="base learning rate [preset]")
+@click.option("--workers", type=click.IntRange(min=0), default=None, help="data-loader processes per training process [2]")
+@click.option("--threads", type=click.IntRange(min=1), default=None, help="torch intra-op threads per process [1]")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="[0]")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default=None, help="[cpu]")
 @click.option("--amp", type=click.Choice(["off", "bf16"]), default=None, help="mixed precision [off]")
 @click.option("--pretrained", type=click.Path(dir_okay=False, exists=True), default=None,
               help="a local torchvision ResNet state dict for the backbone")
-@click.option("--ckpt-every", type=int, default=None, help="checkpoint every N steps (and at the end)")
-@click.option("--val-every", type=int, default=None, help="predict and score the val split every N steps [0: off]")
-@click.option("--val-scenes", type=int, default=None, help="validate on the first K val scenes only")
+@click.option("--ckpt-every", type=click.IntRange(min=1), default=None, help="checkpoint every N steps (and at the end)")
+@click.option("--val-every", type=click.IntRange(min=0), default=None, help="predict and score the val split every N steps [0: off]")
+@click.option("--val-scenes", type=click.IntRange(min=1), default=None, help="validate on the first K val scenes only")
 @click.option("--resume", is_flag=True, help="continue the run in --out from its last.pt")
-@click.option("--stop-after", type=int, default=None, help="stop (with a checkpoint) once N steps are done")
+@click.option("--stop-after", type=click.IntRange(min=1), default=None, help="stop (with a checkpoint) once N steps are done")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 def train(shards: Path, out_dir: Path | None, preset_name: str, settings: tuple[str, ...], ablation: tuple[str, ...],
           steps, epochs, batch_size, lr, workers, threads, seed, device, amp, pretrained, ckpt_every, val_every,
@@ -129,13 +129,13 @@ def build_configs(preset_name: str, settings, ablation, given: dict, pretrained:
               help="predictions.json to write")
 @click.option("--split", default="val", show_default=True, type=click.Choice(["train", "val", "test", "all"]))
 @click.option("--mean", "latent", flag_value="mean", default=True, help="use the prior mean (default)")
-@click.option("--samples", type=int, default=None, help="average K latent samples from the prior instead")
-@click.option("--seed", type=int, default=0, show_default=True, help="seed of the latent samples")
+@click.option("--samples", type=click.IntRange(min=1), default=None, help="average K latent samples from the prior instead")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="seed of the latent samples")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
-@click.option("--decimals", type=int, default=3, show_default=True, help="round positions and scores")
-@click.option("--batch-size", type=int, default=4, show_default=True, help="scenes predicted side by side")
-@click.option("--threads", type=int, default=1, show_default=True)
-@click.option("--max-scenes", type=int, default=None, help="only the first K scenes of the split")
+@click.option("--decimals", type=click.IntRange(min=0), default=3, show_default=True, help="round positions and scores")
+@click.option("--batch-size", type=click.IntRange(min=1), default=4, show_default=True, help="scenes predicted side by side")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--max-scenes", type=click.IntRange(min=1), default=None, help="only the first K scenes of the split")
 @click.option("--no-progress", is_flag=True)
 def predict(checkpoint: Path, shards: Path, out_path: Path, split: str, latent, samples, seed: int, device: str,
             decimals: int, batch_size: int, threads: int, max_scenes, no_progress: bool) -> None:
@@ -165,20 +165,23 @@ def predict(checkpoint: Path, shards: Path, out_path: Path, split: str, latent, 
 @click.option("--shards", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="measure the data loader on real shards (else synthetic batches)")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
-@click.option("--batch-size", type=int, default=None, help="[preset's global batch]")
-@click.option("--steps", type=int, default=10, show_default=True, help="timed steps per measurement")
+@click.option("--batch-size", type=click.IntRange(min=1), default=None, help="[preset's global batch]")
+@click.option("--steps", type=click.IntRange(min=1), default=10, show_default=True, help="timed steps per measurement")
 @click.option("--amp", type=click.Choice(["off", "bf16"]), default="off", show_default=True)
-@click.option("--threads", type=int, default=1, show_default=True)
-@click.option("--workers", type=int, default=2, show_default=True, help="data-loader processes")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--workers", type=click.IntRange(min=0), default=2, show_default=True, help="data-loader processes")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None)
 def benchmark(preset_name: str, shards, device: str, batch_size, steps: int, amp: str, threads: int, workers: int,
               json_path) -> None:
     """Training, recurrent inference and data-loader samples/s, peak memory, FLOP/s against the matmul peak."""
     from genad_model.training.benchmark import BenchmarkSettings, format_benchmark, run_benchmark
 
-    report = run_benchmark(BenchmarkSettings(preset=preset_name, shards=shards, device=device,
-                                             batch_size=batch_size, steps=steps, amp=amp, threads=threads,
-                                             workers=workers))
+    try:
+        report = run_benchmark(BenchmarkSettings(preset=preset_name, shards=shards, device=device,
+                                                 batch_size=batch_size, steps=steps, amp=amp, threads=threads,
+                                                 workers=workers))
+    except ValueError as exc:
+        raise click.ClickException(str(exc)) from None
     click.echo(format_benchmark(report))
     if json_path:
         from genad_data.atomic_io import write_json

@@ -210,9 +210,13 @@ class ImageBackbone(nn.Module):
         ``fc.*`` and stages after ``out_stage`` are ignored, ``num_batches_tracked`` may be present or absent;
         any other missing or unexpected key, or a shape mismatch, raises ValueError naming the keys and file.
         """
-        state = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+        try:
+            state = torch.load(os.fspath(path), map_location="cpu", weights_only=True)
+        except Exception as exc:   # not a torch file, truncated, pickled objects beyond tensors
+            raise ValueError(f"{os.fspath(path)}: not a readable torch state dict ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:160]})") from None
         if not isinstance(state, dict):
-            raise TypeError(f"{os.fspath(path)} does not hold a state dict (got {type(state).__name__})")
+            raise ValueError(f"{os.fspath(path)} does not hold a state dict (got {type(state).__name__})")
         if "state_dict" in state and isinstance(state["state_dict"], dict):
             state = state["state_dict"]
         skipped = ("fc.",) + tuple(f"layer{s}." for s in range(self.config.out_stage + 1, 5))

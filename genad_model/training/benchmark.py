@@ -37,6 +37,15 @@ class BenchmarkSettings:
     threads: int = 1
     workers: int = 2
 
+    def __post_init__(self) -> None:
+        for name, low in (("steps", 1), ("warmup", 0), ("threads", 1), ("workers", 0)):
+            if getattr(self, name) < low:
+                raise ValueError(f"benchmark {name} must be >= {low}, got {getattr(self, name)}")
+        if self.batch_size is not None and self.batch_size < 1:
+            raise ValueError(f"benchmark batch_size must be None or >= 1, got {self.batch_size}")
+        if self.amp not in ("off", "bf16"):
+            raise ValueError(f"benchmark amp must be 'off' or 'bf16', got {self.amp!r}")
+
 
 class _Timer:
     """Wall time on the CPU, CUDA events on a GPU (seconds)."""
@@ -109,9 +118,13 @@ def _batch(cfg, batch_size: int, device, with_targets: bool = True, seed: int = 
 
 def run_benchmark(settings: BenchmarkSettings) -> dict:
     """Every measurement as a dict (see the module docstring)."""
+    from genad_model.training.distributed import require_device
+
+    require_device(settings.device)
     torch.set_num_threads(settings.threads)
     device = torch.device(settings.device)
     cfg = preset(settings.preset)
+    dataset = None if settings.shards is None else _train_dataset(settings.shards, cfg)   # refused before timing
     tcfg = train_preset(settings.preset)
     batch_size = settings.batch_size or tcfg.batch_size
     amp_dtype = torch.bfloat16 if settings.amp == "bf16" else torch.float32
@@ -168,17 +181,27 @@ def run_benchmark(settings: BenchmarkSettings) -> dict:
     else:
         report["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
     if settings.shards is not None:
-        report.update(loader_throughput(settings.shards, cfg, batch_size, settings.workers, settings.steps))
+        report.update(loader_throughput(dataset, batch_size, settings.workers, settings.steps))
         report["loader_over_training"] = report["loader_samples_per_s"] / report["train_samples_per_s"]
     return report
 
 
-def loader_throughput(shards: Path, cfg, batch_size: int, workers: int, steps: int) -> dict:
-    """Samples/s of the training data loader alone (decode, augmentation, targets, collate) on real shards."""
-    from genad_model.training.data import DataConfig, ShardDataset, collate, worker_init
-    from genad_model.training.sampler import EpochPlan, StepBatches
+def _train_dataset(shards: Path, cfg):
+    """The training dataset over the 'train' split of ``shards``; ValueError when there is none to read."""
+    from genad_model.training.data import DataConfig, ShardDataset
 
     dataset = ShardDataset(shards, "train", DataConfig.from_model(cfg, train=True), seed=0)
+    if len(dataset) == 0:
+        raise ValueError(f"{shards}: the 'train' split has no keyframes to measure the data loader on")
+    return dataset
+
+
+def loader_throughput(dataset, batch_size: int, workers: int, steps: int) -> dict:
+    """Samples/s of the training data loader alone (decode, augmentation, targets, collate) over ``dataset``
+    (a ``ShardDataset`` of real shards)."""
+    from genad_model.training.data import collate, worker_init
+    from genad_model.training.sampler import EpochPlan, StepBatches
+
     plan = EpochPlan(tuple(int(s) for s in dataset.index.scene_of), batch_size)
     loader = torch.utils.data.DataLoader(dataset, batch_sampler=StepBatches(plan, 0, steps + 2), num_workers=workers,
                                          collate_fn=collate, worker_init_fn=worker_init,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import random
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,8 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(f"{path}: not a checkpoint (torch.save writes a zip archive; this file is not one)")
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:   # truncated, not a torch file, pickled objects

@@ -42,6 +42,35 @@ class TrainConfig:
     val_scenes: int | None = None        # validate on the first K val scenes only (None: all)
     log_every: int = 1
 
+    def __post_init__(self) -> None:
+        """Refuse settings no run can use, naming the field (``train.FIELD``, as ``--set`` spells it)."""
+        at_least = {"epochs": 1, "batch_size": 1, "threads": 1, "ckpt_every": 1, "log_every": 1, "history_pool": 1,
+                    "workers": 0, "val_every": 0, "warmup_iters": 0, "seed": 0}
+        for name, low in at_least.items():
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(f"train.{name} must be an integer >= {low}, got {value!r}")
+        for name in ("steps", "val_scenes"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
+                raise ValueError(f"train.{name} must be None or an integer >= 1, got {value!r}")
+        positive = {"lr": self.lr, "adam_eps": self.adam_eps}
+        for name, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"train.{name} must be > 0, got {value!r}")
+        for name in ("weight_decay", "grad_clip", "backbone_lr_mult"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"train.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("gridmask_p", "warmup_ratio", "min_lr_ratio"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"train.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(f"train.betas must be two numbers in [0, 1), got {self.betas!r}")
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"train.device must be 'cpu' or 'cuda', got {self.device!r}")
+        if self.amp not in ("off", "bf16"):
+            raise ValueError(f"train.amp must be 'off' or 'bf16', got {self.amp!r}")
+
     def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
 

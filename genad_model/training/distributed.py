@@ -14,6 +14,24 @@ import torch
 import torch.distributed as dist
 
 
+class DeviceUnavailable(ValueError):
+    """``--device cuda`` where this process cannot use CUDA."""
+
+
+def require_device(device: str) -> None:
+    """Refuse a device this process cannot use, saying why (a CPU-only PyTorch build, or no visible GPU)."""
+    if device == "cpu":
+        return
+    if device != "cuda":
+        raise DeviceUnavailable(f"--device {device!r}: choose 'cpu' or 'cuda'")
+    if torch.version.cuda is None:
+        raise DeviceUnavailable(f"--device cuda: this PyTorch ({torch.__version__}) is built without CUDA "
+                                f"(use --device cpu, or install a CUDA build of torch)")
+    if not torch.cuda.is_available():
+        raise DeviceUnavailable("--device cuda: no CUDA device is visible to this process (check "
+                                "CUDA_VISIBLE_DEVICES and the driver, or use --device cpu)")
+
+
 @dataclass(frozen=True)
 class Processes:
     """This process's place among ``world_size`` processes and its device."""
@@ -37,9 +55,8 @@ def start(device: str) -> Processes:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
+    require_device(device)
     if device == "cuda":
-        if not torch.cuda.is_available():
-            raise RuntimeError("--device cuda: no CUDA device is available (use --device cpu)")
         torch.cuda.set_device(local)
         dev = torch.device("cuda", local)
     else:

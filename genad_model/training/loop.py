@@ -123,6 +123,9 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
     dataset = ShardDataset(spec.shards, "train", data_cfg, seed=tcfg.seed)
     if len(dataset) == 0:
         raise TrainingError(f"{spec.shards}: the 'train' split has no keyframes (convert with --split all or train)")
+    if tcfg.val_every and shards.read(columns=["sample_token"], split="val").num_rows == 0:
+        raise TrainingError(f"{spec.shards}: --val-every {tcfg.val_every} needs val keyframes, and the 'val' split "
+                            f"has none (convert with --split all, or train without --val-every)")
     if tcfg.batch_size % procs.world_size:
         raise TrainingError(f"--batch-size {tcfg.batch_size} is the global batch: it must be a multiple of the "
                             f"{procs.world_size} processes")

@@ -43,6 +43,21 @@ class PredictSettings:
     max_scenes: int | None = None
     workers: int = 0
 
+    def __post_init__(self) -> None:
+        if self.split not in ("train", "val", "test", "all"):
+            raise ValueError(f"split must be train, val, test or all, got {self.split!r}")
+        if self.latent not in ("mean", "samples"):
+            raise ValueError(f"latent must be 'mean' or 'samples', got {self.latent!r}")
+        for name in ("samples", "batch_size", "top_agents", "top_map"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.max_scenes is not None and self.max_scenes < 1:
+            raise ValueError(f"max_scenes must be None or >= 1, got {self.max_scenes}")
+        if self.decimals is not None and self.decimals < 0:
+            raise ValueError(f"decimals must be None or >= 0, got {self.decimals}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0, got {self.workers}")
+
 
 def ego_motion_between(prev_ego2global: np.ndarray, ego2global: np.ndarray) -> np.ndarray:
     """(x m, y m, yaw rad) of the current ego pose in the previous keyframe's ego frame."""
@@ -84,6 +99,11 @@ def predict_to_file(model: GenAD, shards_path: Path, out_path: Path, settings: P
     position = {t: i for i, t in enumerate(dataset.index.tokens)}
     sequences = scene_sequences(shards, settings.split, settings.max_scenes)
     total = sum(len(s) for s in sequences)
+    if total == 0:
+        counts = {name: shards.read(columns=["sample_token"], split=name).num_rows for name in ("train", "val", "test")}
+        present = ", ".join(f"{name} {n}" for name, n in counts.items() if n) or "none"
+        raise PredictionFailed(f"{shards_path}: the '{settings.split}' split has no keyframes (keyframes by split: "
+                               f"{present}); nothing was written")
     was_training = model.training
     model.eval()
     sample_mode = settings.latent == "samples"
@@ -168,6 +188,9 @@ def load_model(checkpoint: Path | str, device: torch.device | str = "cpu") -> tu
     from genad_model.config import GenADConfig
     from genad_model.training.checkpoint import load_checkpoint
 
+    from genad_model.training.distributed import require_device
+
+    require_device(torch.device(device).type)
     ckpt = load_checkpoint(checkpoint)
     cfg = GenADConfig.from_dict(ckpt["config"])
     # the weights come from the checkpoint: do not read the backbone's pretrained file again

@@ -140,6 +140,16 @@ def test_wrong_keys_or_shapes_give_a_clear_error(tmp_path):
         target.load_pretrained(path)
 
 
+def test_a_file_that_is_not_a_state_dict_gives_a_clear_error(tmp_path):
+    target = ImageBackbone(BackboneConfig(depth=18), dim=8)
+    (tmp_path / "notes.pth").write_text("not weights\n")
+    with pytest.raises(ValueError, match=r"notes\.pth: not a readable torch state dict"):
+        target.load_pretrained(tmp_path / "notes.pth")
+    torch.save([torch.zeros(1)], tmp_path / "list.pth")
+    with pytest.raises(ValueError, match=r"list\.pth does not hold a state dict \(got list\)"):
+        target.load_pretrained(tmp_path / "list.pth")
+
+
 def test_bad_inputs_are_rejected():
     backbone = ImageBackbone(BackboneConfig(depth="tiny", frozen_stages=0), dim=8)
     with pytest.raises(ValueError, match=r"\(N, 3, H, W\)"):

@@ -212,3 +212,61 @@ def test_resume_accepts_a_checkpoint_written_before_a_config_field_existed(tiny_
     save_checkpoint(tmp_path / "run" / "last.pt", ckpt)
     with pytest.raises(TrainingError, match="model settings differ"):
         train(spec)
+
+
+def test_out_of_range_options_are_refused_before_anything_is_written(tiny_shards, tmp_path):
+    out = tmp_path / "r"
+    for option, value in (("--steps", 0), ("--epochs", 0), ("--batch-size", 0), ("--threads", 0),
+                          ("--workers", -1), ("--ckpt-every", 0), ("--lr", 0), ("--val-scenes", 0)):
+        result = CliRunner().invoke(model_cli, ["train", str(tiny_shards), "--out", str(out), option, str(value)])
+        assert result.exit_code == 2 and option in result.output, (option, result.output)
+    _one_line_error(_train_cli(tiny_shards, "--out", out, "--set", "train.steps=0"), "train.steps", ">= 1")
+    _one_line_error(_train_cli(tiny_shards, "--out", out, "--set", "train.gridmask_p=1.5"), "train.gridmask_p")
+    assert not out.exists()
+
+
+def test_validation_without_val_keyframes_is_refused_before_training(tiny_shards, tmp_path):
+    from genad_data.convert.pipeline import ConvertConfig, convert
+
+    train_only = tmp_path / "train_only"
+    convert(ConvertConfig(dataroot=tiny_shards.parent / "nuscenes", out_dir=train_only, version="v1.0-trainval",
+                          split="train"), progress=False)
+    _one_line_error(_train_cli(train_only, "--out", tmp_path / "r", "--steps", 2, "--val-every", 1),
+                    "--val-every 1", "'val' split")
+    assert not (tmp_path / "r" / "last.pt").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal where CUDA is missing")
+def test_cuda_where_there_is_none_is_a_one_line_error(tiny_shards, uninterrupted, tmp_path):
+    out, _ = uninterrupted
+    _one_line_error(_train_cli(tiny_shards, "--out", tmp_path / "r", "--device", "cuda"), "--device cuda")
+    result = CliRunner().invoke(model_cli, ["predict", str(out / "last.pt"), str(tiny_shards), "--out",
+                                            str(tmp_path / "p.json"), "--device", "cuda", "--no-progress"])
+    _one_line_error(result, "--device cuda")
+    _one_line_error(CliRunner().invoke(model_cli, ["benchmark", "--device", "cuda"]), "--device cuda")
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_predict_refuses_an_empty_split_and_a_file_that_is_not_a_checkpoint(tiny_shards, uninterrupted, tmp_path):
+    out, _ = uninterrupted
+    path = tmp_path / "p.json"
+
+    def predict(checkpoint, *more):
+        return CliRunner().invoke(model_cli, ["predict", str(checkpoint), str(tiny_shards), "--out", str(path),
+                                              "--no-progress", *more])
+
+    # tiny_shards has 3 train scenes × 8 keyframes and 1 val scene, no test scene
+    _one_line_error(predict(out / "last.pt", "--split", "test"), "'test' split has no keyframes", "train 24, val 8")
+    text_file = tmp_path / "notes.pt"
+    text_file.write_text("not a checkpoint\n")
+    _one_line_error(predict(text_file), "notes.pt", "not a checkpoint")
+    _one_line_error(predict(tmp_path / "missing.pt"), "missing.pt", "no such checkpoint")
+    result = predict(out / "last.pt", "--samples", "0")
+    assert result.exit_code == 2 and "--samples" in result.output
+    assert not path.exists()
+
+
+def test_benchmark_refuses_shards_it_cannot_read_before_measuring(tmp_path):
+    result = CliRunner().invoke(model_cli, ["benchmark", "--shards", str(tmp_path / "nowhere"), "--steps", "1"])
+    _one_line_error(result, "nowhere", "not a folder")
+    assert "samples/s" not in result.output
