@@ -1,6 +1,7 @@
 """``genad-model``: describe, train, predict and benchmark GenAD (docs/training.md, docs/model.md)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import click
@@ -63,7 +64,7 @@ def train(shards: Path, out_dir: Path | None, preset_name: str, settings: tuple[
           steps, epochs, batch_size, lr, workers, threads, seed, device, amp, pretrained, ckpt_every, val_every,
           val_scenes, resume: bool, stop_after, no_progress: bool) -> None:
     """Train GenAD on the 'train' split of SHARDS (torchrun --nproc_per_node N $(which genad-model) train ... for DDP)."""
-    from genad_model.training.loop import RunSpec, TrainingError, default_run_dir, read_run_config
+    from genad_model.training.loop import RunSpec, TrainingError, read_run_config
     from genad_model.training.loop import train as run_training
 
     given = {"steps": steps, "epochs": epochs, "batch_size": batch_size, "lr": lr, "workers": workers,
@@ -85,17 +86,16 @@ def train(shards: Path, out_dir: Path | None, preset_name: str, settings: tuple[
             train_cfg = train_cfg.replace(**given)
         else:
             model_cfg, train_cfg = build_configs(preset_name, settings, ablation, given, pretrained)
-            out_dir = out_dir or default_run_dir(preset_name)
         if "epochs" in given and "steps" not in given:
             train_cfg = train_cfg.replace(steps=None)
         spec = RunSpec(shards=shards, out=out_dir, model=model_cfg, train=train_cfg, resume=resume,
                        stop_after=stop_after, progress=not no_progress)
-        click.echo(f"run folder: {out_dir}", err=True)
-        result = run_training(spec)
+        result = run_training(spec)     # out_dir None: a new runs/<preset>-<date>-<time>/, printed by the loop
     except (TrainingError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
-    state = "stopped" if result.stopped_early else "done"
-    click.echo(f"{state} at step {result.step} of {result.total_steps}: {out_dir / 'last.pt'}")
+    if int(os.environ.get("RANK", "0")) == 0:
+        state = "stopped" if result.stopped_early else "done"
+        click.echo(f"{state} at step {result.step} of {result.total_steps}: {result.out / 'last.pt'}")
 
 
 def build_configs(preset_name: str, settings, ablation, given: dict, pretrained: str | None):

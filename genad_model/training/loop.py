@@ -17,12 +17,14 @@ for data, validation metrics where validated), ``last.pt`` and ``checkpoints/ste
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime
 import io
 import json
 import math
 import os
 import signal
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,11 +57,12 @@ class TrainingError(RuntimeError):
 
 @dataclass(frozen=True)
 class RunSpec:
-    """What to train, on what, into which folder. ``resume`` continues from ``out/last.pt``; ``stop_after``
-    stops (with a checkpoint) once that many steps are done, as a scheduler's time limit would."""
+    """What to train, on what, into which folder. ``out`` None: a new ``runs/<preset>-<date>-<time>/``, named
+    by rank 0 for every process. ``resume`` continues from ``out/last.pt``; ``stop_after`` stops (with a
+    checkpoint) once that many steps are done, as a scheduler's time limit would."""
 
     shards: Path
-    out: Path
+    out: Path | None
     model: GenADConfig
     train: TrainConfig
     resume: bool = False
@@ -75,6 +78,7 @@ class RunResult:
     last_losses: dict = field(default_factory=dict)
     validations: list = field(default_factory=list)
     stopped_early: bool = False
+    out: Path | None = None      # the run folder
 
 
 def default_run_dir(preset_name: str, root: Path = Path("runs")) -> Path:
@@ -105,6 +109,13 @@ def train(spec: RunSpec) -> RunResult:
     cfg, tcfg = spec.model, spec.train
     procs = distributed.start(tcfg.device)
     try:
+        if spec.out is None:
+            if spec.resume:
+                raise TrainingError("resume needs the run folder to continue (--out RUN)")
+            # one name for every process: each would otherwise read its own clock
+            spec = dataclasses.replace(spec, out=distributed.broadcast(default_run_dir(cfg.name), procs))
+        if procs.is_main:
+            print(f"run folder: {spec.out}", file=sys.stderr, flush=True)
         return _train(spec, cfg, tcfg, procs)
     finally:
         distributed.stop()
@@ -151,16 +162,16 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
         step = int(ckpt["step"])
         states = ckpt["rng"]
         set_rng_state(states[procs.rank] if procs.rank < len(states) else states[0])
-    elif procs.is_main:
-        if (out / "last.pt").exists():
-            raise TrainingError(f"{out} already holds a run (last.pt): pass --resume to continue it, or another --out")
+    elif (out / "last.pt").exists():    # checked by every process, so that all of them stop
+        raise TrainingError(f"{out} already holds a run (last.pt): pass --resume to continue it, or another --out")
+    if not spec.resume and procs.is_main:
         write_json(out / "config.json", {
             "format": RUN_FORMAT, "version": 1, "model": cfg.to_dict(), "train": tcfg.to_dict(),
             "shards": {"path": str(spec.shards), "manifest_sha256": manifest_hash, "schema_version": SCHEMA_VERSION},
             "world_size": procs.world_size, "parameters": count_parameters(model),
             "created": datetime.datetime.now().isoformat(timespec="seconds")}, compact=False)
     if step >= total_steps:
-        return RunResult(step=step, total_steps=total_steps, start_step=step)
+        return RunResult(step=step, total_steps=total_steps, start_step=step, out=out)
 
     net: torch.nn.Module = model
     if procs.distributed:
@@ -178,7 +189,7 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
     gridmask = GridMask(p=tcfg.gridmask_p) if tcfg.gridmask_p > 0 else None
     params = [p for p in model.parameters() if p.requires_grad]
     log = _CsvLog(out / "train.csv", step) if procs.is_main else None
-    result = RunResult(step=step, total_steps=total_steps, start_step=step)
+    result = RunResult(step=step, total_steps=total_steps, start_step=step, out=out)
     signalled = _StopSignal()
 
     from tqdm import tqdm

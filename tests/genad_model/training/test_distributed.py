@@ -39,25 +39,32 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run(args: list[str]) -> None:
+def _run(args: list[str], cwd: Path = REPO) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    done = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done
 
 
 def test_two_processes_equal_one_process_with_the_same_global_batch(tiny_shards, tmp_path):
     cli = str(REPO / "cli" / "model.py")
-    _run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(_free_port()),
-          cli, "train", str(tiny_shards), "--out", str(tmp_path / "ddp"), *COMMON])
+    # without --out: rank 0 names the new runs/<preset>-<date>-<time>/ for both processes
+    (tmp_path / "work").mkdir()
+    done = _run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port",
+                 str(_free_port()), cli, "train", str(tiny_shards), *COMMON], cwd=tmp_path / "work")
+    folders = list((tmp_path / "work" / "runs").iterdir())
+    assert len(folders) == 1 and folders[0].name.startswith("tiny-"), folders
+    assert done.stderr.count("run folder: ") == 1 and done.stdout.count("done at step 3 of 3") == 1
     _run([sys.executable, cli, "train", str(tiny_shards), "--out", str(tmp_path / "one"), *COMMON])
-    ddp = load_checkpoint(tmp_path / "ddp" / "last.pt")
+    ddp_dir = folders[0]
+    ddp = load_checkpoint(ddp_dir / "last.pt")
     one = load_checkpoint(tmp_path / "one" / "last.pt")
     assert ddp["world_size"] == 2 and one["world_size"] == 1 and ddp["step"] == one["step"] == 3
     for name, value in one["model"].items():
         other = ddp["model"][name]
         assert torch.allclose(value, other, rtol=1e-5, atol=2e-5), (name, (value - other).abs().max())
     # losses logged by rank 0 are the means over both processes, i.e. the one-process losses
-    rows_ddp = list(csv.DictReader((tmp_path / "ddp" / "train.csv").open()))
+    rows_ddp = list(csv.DictReader((ddp_dir / "train.csv").open()))
     rows_one = list(csv.DictReader((tmp_path / "one" / "train.csv").open()))
     for a, b in zip(rows_ddp, rows_one):
         assert abs(float(a["loss"]) - float(b["loss"])) <= 1e-4 * abs(float(b["loss"])), (a["loss"], b["loss"])
