@@ -156,6 +156,11 @@ def _train(spec: RunSpec, cfg: GenADConfig, tcfg: TrainConfig, procs: distribute
         # through from_dict, so that a field added since the checkpoint was written compares at its default
         if GenADConfig.from_dict(ckpt["config"]).to_dict() != cfg.to_dict():
             raise TrainingError(f"{out / 'last.pt'}: the checkpoint's model settings differ from the run's")
+        trained_on = ckpt.get("shards", {}).get("manifest_sha256")
+        if trained_on is not None and trained_on != manifest_hash:
+            raise TrainingError(f"{out / 'last.pt'}: the run was trained on other shards (manifest sha256 "
+                                f"{trained_on[:12]}…, {spec.shards} has {manifest_hash[:12]}…): resume on the same "
+                                f"shards, or start a new run")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])

@@ -225,7 +225,10 @@ def test_out_of_range_options_are_refused_before_anything_is_written(tiny_shards
     assert not out.exists()
 
 
-def test_validation_without_val_keyframes_is_refused_before_training(tiny_shards, tmp_path):
+def test_validation_without_val_keyframes_and_resuming_on_other_shards_are_refused(tiny_shards, uninterrupted,
+                                                                                     tmp_path):
+    import shutil
+
     from genad_data.convert.pipeline import ConvertConfig, convert
 
     train_only = tmp_path / "train_only"
@@ -234,6 +237,12 @@ def test_validation_without_val_keyframes_is_refused_before_training(tiny_shards
     _one_line_error(_train_cli(train_only, "--out", tmp_path / "r", "--steps", 2, "--val-every", 1),
                     "--val-every 1", "'val' split")
     assert not (tmp_path / "r" / "last.pt").exists()
+    full_dir, _ = uninterrupted                          # trained on tiny_shards, whose manifest differs
+    shutil.copytree(full_dir, tmp_path / "copy", ignore=shutil.ignore_patterns("val", "checkpoints"))
+    _one_line_error(_train_cli(train_only, "--out", tmp_path / "copy", "--resume", "--steps", STEPS + 2,
+                                "--val-every", 0),
+                    "trained on other shards")
+    assert load_checkpoint(tmp_path / "copy" / "last.pt")["step"] == STEPS
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the refusal where CUDA is missing")
