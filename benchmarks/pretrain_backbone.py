@@ -23,14 +23,13 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from genad_model.backbone import ResNet
+from genad_model.backbone import TINY_WIDTHS, ResNet
 from genad_model.config import preset
-from genad_model.losses.bev_heatmap import heatmap_loss
+from genad_model.losses.bev_heatmap import draw_centres, heatmap_loss
 from genad_model.training.data import DataConfig, ShardDataset, collate, worker_init
 from genad_model.training.sampler import EpochPlan, StepBatches
 
 STRIDE = 8          # the heatmap's stride: layer3 of the tiny ResNet
-SIGMA_CELLS = 1.0
 
 
 class CentreHeatmapNet(nn.Module):
@@ -39,7 +38,7 @@ class CentreHeatmapNet(nn.Module):
     def __init__(self, num_classes: int) -> None:
         super().__init__()
         self.resnet = ResNet("tiny", out_stage=4)
-        c3, c4 = self.resnet.layer3[-1].conv2.out_channels, self.resnet.out_channels
+        c3, c4 = TINY_WIDTHS[2], TINY_WIDTHS[3]
         self.head = nn.Sequential(nn.Conv2d(c3 + c4, 64, 3, padding=1), nn.ReLU(inplace=True),
                                   nn.Conv2d(64, num_classes, 1))
         nn.init.constant_(self.head[-1].bias, -2.19)     # CenterNet's prior: sigmoid = 0.1
@@ -56,13 +55,11 @@ class CentreHeatmapNet(nn.Module):
 def image_targets(boxes: list[torch.Tensor], labels: list[torch.Tensor], ego2img: torch.Tensor, hw: tuple[int, int],
                   num_classes: int) -> torch.Tensor:
     """(B·6, K, h, w) targets: each box centre (ego frame, m) projected with ``ego2img`` (B, 6, 4, 4) into each
-    camera; a Gaussian (``SIGMA_CELLS``) about its cell, exactly 1 there, where the centre is in front (depth
+    camera; a Gaussian (one cell) about its cell, exactly 1 there, where the centre is in front (depth
     > 0.5 m) and inside the image."""
     b, cams = ego2img.shape[:2]
     h, w = (hw[0] + STRIDE - 1) // STRIDE, (hw[1] + STRIDE - 1) // STRIDE
     out = torch.zeros(b, cams, num_classes, h, w)
-    rows = torch.arange(h, dtype=torch.float32)[:, None]
-    cols = torch.arange(w, dtype=torch.float32)[None, :]
     for i in range(b):
         if not len(boxes[i]):
             continue
@@ -74,10 +71,8 @@ def image_targets(boxes: list[torch.Tensor], labels: list[torch.Tensor], ego2img
             u = p[:, 0] / depth.clamp(min=1e-6)
             v = p[:, 1] / depth.clamp(min=1e-6)
             inside = front & (u >= 0) & (u < hw[1]) & (v >= 0) & (v < hw[0])
-            for uk, vk, k in zip((u[inside] / STRIDE).floor().tolist(), (v[inside] / STRIDE).floor().tolist(),
-                                 labels[i][inside].tolist()):
-                g = torch.exp(-((rows - vk) ** 2 + (cols - uk) ** 2) / (2 * SIGMA_CELLS ** 2))
-                out[i, c, k] = torch.maximum(out[i, c, k], g)
+            draw_centres(out[i, c], (v[inside] / STRIDE).floor().tolist(), (u[inside] / STRIDE).floor().tolist(),
+                         labels[i][inside].tolist())
     return out.flatten(0, 1)
 
 

@@ -18,18 +18,26 @@ def heatmap_targets(boxes: list[torch.Tensor], labels: list[torch.Tensor], geome
     h, w = geometry.bev_h, geometry.bev_w
     device = boxes[0].device if boxes else torch.device("cpu")
     out = torch.zeros(len(boxes), num_classes, h, w, device=device)
-    rows = torch.arange(h, device=device, dtype=torch.float32)[:, None]
-    cols = torch.arange(w, device=device, dtype=torch.float32)[None, :]
     for i, (b, lab) in enumerate(zip(boxes, labels)):
         if not len(b):
             continue
         r = torch.floor((b[:, 0] - geometry.x_range_m[0]) / geometry.cell_x_m)
         c = torch.floor((b[:, 1] - geometry.y_range_m[0]) / geometry.cell_y_m)
         inside = (r >= 0) & (r < h) & (c >= 0) & (c < w) & (lab >= 0) & (lab < num_classes)
-        for rk, ck, k in zip(r[inside].tolist(), c[inside].tolist(), lab[inside].tolist()):
-            g = torch.exp(-((rows - rk) ** 2 + (cols - ck) ** 2) / (2 * SIGMA_CELLS ** 2))
-            out[i, k] = torch.maximum(out[i, k], g)
+        draw_centres(out[i], r[inside].tolist(), c[inside].tolist(), lab[inside].tolist())
     return out
+
+
+def draw_centres(heatmap: torch.Tensor, rows: list[float], cols: list[float], classes: list[int],
+                 sigma_cells: float = SIGMA_CELLS) -> None:
+    """In place on ``heatmap`` (K, H, W): the maximum with a Gaussian (``sigma_cells``) about each cell
+    (rows[j], cols[j]) in channel classes[j], exactly 1 at that cell."""
+    h, w = heatmap.shape[-2:]
+    r_grid = torch.arange(h, device=heatmap.device, dtype=heatmap.dtype)[:, None]
+    c_grid = torch.arange(w, device=heatmap.device, dtype=heatmap.dtype)[None, :]
+    for r, c, k in zip(rows, cols, classes):
+        g = torch.exp(-((r_grid - r) ** 2 + (c_grid - c) ** 2) / (2 * sigma_cells ** 2))
+        heatmap[k] = torch.maximum(heatmap[k], g)
 
 
 def heatmap_loss(logits: torch.Tensor, targets: torch.Tensor, alpha: float = 2.0, beta: float = 4.0) -> torch.Tensor:

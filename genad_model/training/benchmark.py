@@ -21,7 +21,7 @@ import torch
 from genad_model.config import preset
 from genad_model.model import GenAD
 from genad_model.synthetic_batch import synthetic_batch
-from genad_model.training.config import train_preset
+from genad_model.training.config import check_at_least, train_preset
 from genad_model.training.schedule import build_optimizer
 
 
@@ -38,11 +38,8 @@ class BenchmarkSettings:
     workers: int = 2
 
     def __post_init__(self) -> None:
-        for name, low in (("steps", 1), ("warmup", 0), ("threads", 1), ("workers", 0)):
-            if getattr(self, name) < low:
-                raise ValueError(f"benchmark {name} must be >= {low}, got {getattr(self, name)}")
-        if self.batch_size is not None and self.batch_size < 1:
-            raise ValueError(f"benchmark batch_size must be None or >= 1, got {self.batch_size}")
+        check_at_least(self, "benchmark ", {"steps": 1, "warmup": 0, "threads": 1, "workers": 0, "batch_size": 1},
+                       optional=("batch_size",))
         if self.amp not in ("off", "bf16"):
             raise ValueError(f"benchmark amp must be 'off' or 'bf16', got {self.amp!r}")
 

@@ -63,7 +63,8 @@ def load_checkpoint(path: Path | str, map_location: str | torch.device = "cpu") 
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     if not zipfile.is_zipfile(path):
-        raise CheckpointError(f"{path}: not a checkpoint (torch.save writes a zip archive; this file is not one)")
+        raise CheckpointError(f"{path}: not a checkpoint (not a complete zip archive, which torch.save writes: "
+                              f"another kind of file, or one cut short)")
     try:
         data = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:   # truncated, not a torch file, pickled objects

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Mapping, Sequence
 
 
 @dataclass(frozen=True)
@@ -44,16 +44,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         """Refuse settings no run can use, naming the field (``train.FIELD``, as ``--set`` spells it)."""
-        at_least = {"epochs": 1, "batch_size": 1, "threads": 1, "ckpt_every": 1, "log_every": 1, "history_pool": 1,
-                    "workers": 0, "val_every": 0, "warmup_iters": 0, "seed": 0}
-        for name, low in at_least.items():
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise ValueError(f"train.{name} must be an integer >= {low}, got {value!r}")
-        for name in ("steps", "val_scenes"):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
-                raise ValueError(f"train.{name} must be None or an integer >= 1, got {value!r}")
+        check_at_least(self, "train.", {"epochs": 1, "batch_size": 1, "threads": 1, "ckpt_every": 1, "log_every": 1,
+                                        "history_pool": 1, "workers": 0, "val_every": 0, "warmup_iters": 0, "seed": 0,
+                                        "steps": 1, "val_scenes": 1}, optional=("steps", "val_scenes"))
         positive = {"lr": self.lr, "adam_eps": self.adam_eps}
         for name, value in positive.items():
             if not value > 0:
@@ -84,6 +77,18 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown training settings {unknown}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+
+def check_at_least(settings, prefix: str, bounds: Mapping[str, int], optional: Sequence[str] = ()) -> None:
+    """ValueError naming ``prefix + field`` for the first field of ``settings`` that is not an integer ≥ its bound in
+    ``bounds``; the fields in ``optional`` may also be None."""
+    for name, low in bounds.items():
+        value = getattr(settings, name)
+        if value is None and name in optional:
+            continue
+        if not isinstance(value, int) or isinstance(value, bool) or value < low:
+            none = "None or " if name in optional else ""
+            raise ValueError(f"{prefix}{name} must be {none}an integer >= {low}, got {value!r}")
 
 
 def official_train() -> TrainConfig:

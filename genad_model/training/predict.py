@@ -9,6 +9,7 @@ parallel and finds the shards it was predicted from.
 from __future__ import annotations
 
 import dataclasses
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +20,7 @@ from genad_data.shards.reader import Shards
 from genad_eval.prediction_format import MAX_COORDINATE
 from genad_eval.prediction_writer import AgentRecords, MapRecords, PredictionWriter
 from genad_model.model import GenAD
+from genad_model.training.config import check_at_least
 from genad_model.training.data import DataConfig, ShardDataset, collate
 from genad_model.training.decode import DecodedSample, decode
 
@@ -48,15 +50,8 @@ class PredictSettings:
             raise ValueError(f"split must be train, val, test or all, got {self.split!r}")
         if self.latent not in ("mean", "samples"):
             raise ValueError(f"latent must be 'mean' or 'samples', got {self.latent!r}")
-        for name in ("samples", "batch_size", "top_agents", "top_map"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.max_scenes is not None and self.max_scenes < 1:
-            raise ValueError(f"max_scenes must be None or >= 1, got {self.max_scenes}")
-        if self.decimals is not None and self.decimals < 0:
-            raise ValueError(f"decimals must be None or >= 0, got {self.decimals}")
-        if self.workers < 0:
-            raise ValueError(f"workers must be >= 0, got {self.workers}")
+        check_at_least(self, "", {"samples": 1, "batch_size": 1, "top_agents": 1, "top_map": 1, "max_scenes": 1,
+                                  "decimals": 0, "workers": 0, "seed": 0}, optional=("max_scenes", "decimals"))
 
 
 def ego_motion_between(prev_ego2global: np.ndarray, ego2global: np.ndarray) -> np.ndarray:
@@ -100,8 +95,8 @@ def predict_to_file(model: GenAD, shards_path: Path, out_path: Path, settings: P
     sequences = scene_sequences(shards, settings.split, settings.max_scenes)
     total = sum(len(s) for s in sequences)
     if total == 0:
-        counts = {name: shards.read(columns=["sample_token"], split=name).num_rows for name in ("train", "val", "test")}
-        present = ", ".join(f"{name} {n}" for name, n in counts.items() if n) or "none"
+        counts = Counter(shards.read(columns=["split"]).column("split").to_pylist())
+        present = ", ".join(f"{name} {counts[name]}" for name in ("train", "val", "test") if counts[name]) or "none"
         raise PredictionFailed(f"{shards_path}: the '{settings.split}' split has no keyframes (keyframes by split: "
                                f"{present}); nothing was written")
     was_training = model.training
@@ -187,7 +182,6 @@ def load_model(checkpoint: Path | str, device: torch.device | str = "cpu") -> tu
     """The GenAD of a checkpoint (its own configuration, weights loaded, eval mode) and the checkpoint dict."""
     from genad_model.config import GenADConfig
     from genad_model.training.checkpoint import load_checkpoint
-
     from genad_model.training.distributed import require_device
 
     require_device(torch.device(device).type)
